@@ -1,0 +1,1 @@
+"""Robust MVD Baseline network and classical plane-sweep model."""

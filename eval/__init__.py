@@ -1,0 +1,1 @@
+"""Evaluation harness for the Robust Multi-view Depth Benchmark."""
