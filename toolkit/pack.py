@@ -53,6 +53,14 @@ def blosc_lz4() -> dict:
     return dict(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
 
 
+def depth_compression() -> dict:
+    """Compression for float32 depth maps (lossless): Blosc-zstd level 3 with byte shuffle.
+    Measured on real uint16-mm sensor depth stored as float32 metres (640x480): ~1.2x the PNG's
+    size at ~23 ms write / ~5 ms read; Blosc-lz4 is ~2x the PNG (fast, but depth then dominates
+    a pack of JPEG views). See bench/pack_io.py."""
+    return dict(hdf5plugin.Blosc(cname="zstd", clevel=3, shuffle=hdf5plugin.Blosc.SHUFFLE))
+
+
 def _pad(i: int) -> str:
     return f"{i:07d}"
 
@@ -177,7 +185,8 @@ class PackWriter:
         else:
             fmt = encoded_format(encoded)
             arr = np.frombuffer(encoded, dtype=np.uint8)
-            decoded = cv2.imdecode(arr, cv2.IMREAD_UNCHANGED)
+            # IMREAD_COLOR as the reader decodes (it applies EXIF orientation, UNCHANGED does not)
+            decoded = cv2.imdecode(arr, cv2.IMREAD_COLOR)
             if decoded is None:
                 raise PackError(f"view {view_id!r}: encoded {fmt} image does not decode")
             size = decoded.shape[:2]
@@ -185,7 +194,7 @@ class PackWriter:
         if depth is not None:
             depth = _check_depth(depth, size, f"view {view_id!r} depth")
             self._f["views/depth"].create_dataset(key, data=depth, chunks=depth.shape,
-                                                  **blosc_lz4())
+                                                  **depth_compression())
         self._view_index[view_id] = idx
         self._view_rows.append((view_id, source_id, K, pose, tuple(int(s) for s in size), fmt))
         return idx
@@ -217,7 +226,7 @@ class PackWriter:
                 raise PackError(f"sample {name!r}: depth_range must be 0 < min < max, got {depth_range}")
             g.attrs["depth_range"] = np.array([lo, hi], dtype=np.float64)
         g.create_dataset("views", data=indices)
-        g.create_dataset("depth", data=depth, chunks=depth.shape, **blosc_lz4())
+        g.create_dataset("depth", data=depth, chunks=depth.shape, **depth_compression())
         if extras:
             eg = g.create_group("extras")
             for k in sorted(extras):
@@ -343,6 +352,16 @@ class Pack:
         self._f: h5py.File | None = None
         self._pid: int | None = None
         f = self._file()
+        try:
+            self._read_tables(f)
+        except OSError as e:   # damaged metadata or table chunks
+            self.close()
+            raise PackError(f"{self.path}: corrupt pack, cannot read its tables: {e}") from None
+        except PackError:
+            self.close()
+            raise
+
+    def _read_tables(self, f: h5py.File) -> None:
         self.attrs = self._check_schema(f)
         self.names: list[str] = [n.decode() if isinstance(n, bytes) else n
                                  for n in f["samples/names"][()]]
@@ -411,6 +430,12 @@ class Pack:
             fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
             if fmt not in IMAGE_FORMATS:
                 raise PackError(f"{self.path}: /views/image_format has {fmt!r}, expected one of {IMAGE_FORMATS}")
+        expected = {"ids": (nv,), "source_ids": (nv,), "image_format": (nv,), "K": (nv, 3, 3),
+                    "pose": (nv, 4, 4), "size": (nv, 2)}
+        for field, shape in expected.items():
+            if f[f"views/{field}"].shape != shape:
+                raise PackError(f"{self.path}: /views/{field} has shape {f[f'views/{field}'].shape}, "
+                                f"expected {shape}")
         return attrs
 
     # metadata ---------------------------------------------------------------------------------
@@ -461,9 +486,12 @@ class Pack:
             raise PackError(f"{self.path}: view {view} ({self.view_ids[view]}): image unreadable: {e}") from None
 
     def read_view_depth(self, view: int) -> np.ndarray | None:
-        g = self._file()["views/depth"]
-        key = _pad(view)
-        return g[key][()] if key in g else None
+        try:
+            g = self._file()["views/depth"]
+            key = _pad(view)
+            return g[key][()] if key in g else None
+        except (KeyError, OSError) as e:
+            raise PackError(f"{self.path}: view {view} ({self.view_ids[view]}): depth unreadable: {e}") from None
 
     def has_view_depth(self) -> bool:
         return len(self._file()["views/depth"]) > 0

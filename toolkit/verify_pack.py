@@ -1,0 +1,133 @@
+"""`toolkit verify PACK`: recompute the content digest, decode every image, check every sample.
+
+Exit status 0 when the pack is intact, 1 with one line per problem otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DESCRIPTION = "check a pack: schema, content digest, every image decodes, every sample is consistent"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("packs", nargs="+", metavar="PACK", help="pack file(s) (*.h5) or folders of them")
+    p.add_argument("--max-problems", type=int, default=20, metavar="N",
+                   help="stop listing problems of one pack after N (default: %(default)s)")
+
+
+def verify(path: str | Path) -> list[str]:
+    """Problems found in one pack (empty list = intact). Schema errors raise PackError."""
+    import numpy as np
+    from tqdm import tqdm
+
+    from toolkit.pack import Pack, PackError, compute_content_digest, decode_image
+
+    problems: list[str] = []
+    with Pack(path) as pack:
+        f = pack._file()
+        try:
+            digest = compute_content_digest(f)
+        except (KeyError, OSError) as e:
+            digest = None
+            problems.append(f"cannot read every field to compute the content digest "
+                            f"(truncated, corrupt or incomplete): {e}")
+        if digest is not None and digest != pack.content_digest:
+            problems.append(f"content digest mismatch: stored {pack.content_digest}, "
+                            f"recomputed {digest} (the pack was modified or damaged)")
+        nv = len(pack.view_ids)
+        if len(set(pack.view_ids)) != nv:
+            problems.append("/views/ids has duplicate view ids")
+        if len(set(pack.names)) != len(pack.names):
+            problems.append("/samples/names has duplicate sample names")
+        for name, n in (("source_ids", len(pack.view_source_ids)), ("image_format", len(pack.view_formats)),
+                        ("K", len(pack.view_K)), ("pose", len(pack.view_pose)), ("size", len(pack.view_size))):
+            if n != nv:
+                problems.append(f"/views/{name} has {n} rows, /views/ids has {nv}")
+        images, vdepth = f["views/images"], f["views/depth"]
+        for v in tqdm(range(nv), desc="verify views", unit="view", leave=False):
+            key = f"{v:07d}"
+            where = f"view {v} ({pack.view_ids[v]})"
+            if key not in images:
+                problems.append(f"{where}: missing /views/images/{key}")
+                continue
+            try:
+                img = decode_image(images[key][()], pack.view_formats[v])
+            except (PackError, OSError) as e:
+                problems.append(f"{where}: image does not decode: {e}")
+                continue
+            size = tuple(int(s) for s in pack.view_size[v])
+            if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3 or img.shape[:2] != size:
+                problems.append(f"{where}: image is {img.shape} {img.dtype}, /views/size says {size}x3 uint8")
+            if not (np.isfinite(pack.view_K[v]).all() and np.isfinite(pack.view_pose[v]).all()):
+                problems.append(f"{where}: K or pose is not finite")
+            if key in vdepth:
+                problems += _depth_problems(vdepth[key][()], size, f"{where} depth")
+        for i in tqdm(range(len(pack)), desc="verify samples", unit="sample", leave=False):
+            where = f"sample {i} ({pack.names[i]})"
+            try:
+                g = pack._group(i, "sample")
+                views = g["views"][()]
+                kv = int(g.attrs["keyview_idx"])
+                depth = g["depth"][()]
+            except (KeyError, OSError, PackError) as e:
+                problems.append(f"{where}: unreadable or missing field: {e}")
+                continue
+            if views.ndim != 1 or len(views) == 0 or views.min() < 0 or views.max() >= nv:
+                problems.append(f"{where}: view indices {views.tolist()} outside 0..{nv - 1}")
+                continue
+            if not 0 <= kv < len(views):
+                problems.append(f"{where}: keyview_idx {kv} outside 0..{len(views) - 1}")
+                continue
+            size = tuple(int(s) for s in pack.view_size[views[kv]])
+            problems += _depth_problems(depth, size, f"{where} depth")
+            if "depth_range" in g.attrs:
+                lo, hi = (float(x) for x in g.attrs["depth_range"])
+                if not 0 < lo < hi:
+                    problems.append(f"{where}: depth_range ({lo}, {hi}) is not 0 < min < max")
+            if g.attrs.get("name") != pack.names[i]:
+                problems.append(f"{where}: group name attribute {g.attrs.get('name')!r} differs "
+                                "from /samples/names")
+    return problems
+
+
+def _depth_problems(depth, size, where: str) -> list[str]:
+    import numpy as np
+
+    out = []
+    if depth.dtype != np.float32:
+        out.append(f"{where}: dtype {depth.dtype}, expected float32")
+    if depth.shape != size:
+        out.append(f"{where}: shape {depth.shape}, expected the image size {size}")
+    if not np.isfinite(depth).all() or (depth < 0).any():
+        out.append(f"{where}: has NaN, inf or negative values (0 must mark invalid pixels)")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from toolkit.pack import PackError
+
+    paths: list[Path] = []
+    for p in map(Path, args.packs):
+        paths.extend(sorted(p.glob("*.h5")) if p.is_dir() else [p])
+    failed = 0
+    for p in paths:
+        try:
+            problems = verify(p)
+        except PackError as e:
+            problems = [str(e)]
+        if problems:
+            failed += 1
+            print(f"FAIL {p}: {len(problems)} problem(s)", file=sys.stderr)
+            for msg in problems[:args.max_problems]:
+                print(f"  {msg}", file=sys.stderr)
+            if len(problems) > args.max_problems:
+                print(f"  ... and {len(problems) - args.max_problems} more", file=sys.stderr)
+        else:
+            from toolkit.pack import Pack
+
+            with Pack(p) as pack:
+                print(f"OK   {p}: {len(pack)} samples, {len(pack.view_ids)} views, "
+                      f"digest {pack.content_digest}")
+    return 1 if failed else 0
