@@ -36,9 +36,10 @@ test: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 demo: $(STAMP)
-	$(PY) -m toolkit build rgbd --raw toolkit/rgbd/demo_data --name hololens --out $(DEMO_OUT)/packs
-	$(PY) -m toolkit inspect $(DEMO_OUT)/packs/hololens.h5
-	$(PY) -m toolkit show $(DEMO_OUT)/packs/hololens.h5 --sample 0 --out $(DEMO_OUT)/hololens_sample0.png
+	$(PY) -m toolkit build rgbd --raw toolkit/rgbd/demo_data --name hololens --offsets -4,-2,2,4 --keyframe-step 2 --out $(DEMO_OUT)/packs
+	$(PY) -m toolkit inspect $(DEMO_OUT)/packs/hololens.test.h5
+	$(PY) -m toolkit verify $(DEMO_OUT)/packs/hololens.test.h5
+	$(PY) -m toolkit show $(DEMO_OUT)/packs/hololens.test.h5 --sample 0 --out $(DEMO_OUT)/hololens_sample0.png
 	@echo "demo finished: see $(DEMO_OUT)/"
 
 clean:
