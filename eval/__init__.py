@@ -1,1 +1,7 @@
-"""Evaluation harness for the Robust Multi-view Depth Benchmark."""
+"""Evaluation harness for the Robust Multi-view Depth Benchmark: `python -m eval run PACKS --model NAME`.
+
+Modules: models (interface, registry, oracle/constant test models), runner (the protocol),
+metrics, alignment, sparsification (vectorised curves and AUSE), views (source-view orderings),
+cache (per view set prediction cache for resuming), report (JSON, CSV, tables, plots), cli.
+See docs/eval.md and docs/models.md.
+"""

@@ -1,0 +1,183 @@
+"""`python -m eval`: run a model on benchmark packs, or re-create a report (docs/eval.md)."""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import textwrap
+from pathlib import Path
+
+from toolkit.errors import UserError
+
+EPILOG = textwrap.dedent("""\
+    examples:
+      python -m eval run packs/ --model planesweep --out eval_out/planesweep
+      python -m eval run packs/kitti.robustmvd.h5 --model baseline --weights robustmvd_600k.pt --setting mvs
+      python -m eval run packs/ --model mypackage.mymodel:create --model-arg size=large
+      python -m eval report eval_out/planesweep        (re-create tables and plots, no model run)
+    """)
+
+
+def _size(text: str) -> tuple[str, tuple[int, int]]:
+    m = re.fullmatch(r"([^=]+)=(\d+)[xX×](\d+)", text.strip())
+    if not m or int(m.group(2)) <= 0 or int(m.group(3)) <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected SET=HxW, e.g. kitti=384x1280")
+    return m.group(1), (int(m.group(2)), int(m.group(3)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from eval.models import REGISTRY
+    p = argparse.ArgumentParser(prog="python -m eval", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
+    p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="evaluate a model on benchmark packs",
+                       description="Evaluate a model on benchmark packs with the Robust Multi-view Depth "
+                                   "Benchmark protocol; each pack is one test set.",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG)
+    r.add_argument("packs", nargs="+", metavar="PACKS",
+                   help="pack files (.h5) or folders of packs; each pack is one test set")
+    r.add_argument("--model", required=True, metavar="NAME",
+                   help=f"registered model ({', '.join(sorted(REGISTRY))}) or your own as "
+                        "package.module:factory (see docs/models.md)")
+    r.add_argument("--weights", metavar="PATH", help="passed to the model factory as weights=PATH")
+    r.add_argument("--random-weights", action="store_true",
+                   help="passed to the model factory as random_weights=True (smoke tests without a checkpoint)")
+    r.add_argument("--model-arg", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra keyword argument for the model factory (a string); repeatable")
+    r.add_argument("--setting", default="absolute", choices=["absolute", "mvs", "dfv"],
+                   help="absolute: images, intrinsics, poses, no range, no alignment (default); "
+                        "mvs: adds the GT depth range (the sample's published range, else min/max of valid GT); "
+                        "dfv: images and intrinsics only, median alignment")
+    r.add_argument("--inputs", default=None, metavar="LIST",
+                   help="comma-separated inputs to provide instead of the setting's "
+                        "(from images,intrinsics,poses,depth_range)")
+    r.add_argument("--alignment", default=None, choices=["none", "median", "lsq"],
+                   help="override the setting's alignment: none, median (scale by median ratio), "
+                        "lsq (least-squares scale and shift in inverse depth)")
+    r.add_argument("--views", default="quasi-optimal", choices=["quasi-optimal", "nearest"],
+                   help="source-view ordering: quasi-optimal (rank sources by single-pair absrel, default) "
+                        "or nearest (by index distance to the keyview)")
+    r.add_argument("--max-source-views", type=int, default=None, metavar="N",
+                   help="grow view sets to at most N source views (default: all; 0: the keyview alone, "
+                        "for single-view models)")
+    r.add_argument("--input-size", action="append", default=[], type=_size, metavar="SET=HxW",
+                   help="model input size for a test set (pack name such as kitti.robustmvd, or dataset "
+                        "such as kitti); overrides the model's and the dataset's default; repeatable")
+    r.add_argument("--samples", type=int, default=None, metavar="N",
+                   help="evaluate N evenly spaced samples per test set (default: all)")
+    r.add_argument("--qualitatives", type=int, default=2, metavar="N",
+                   help="qualitative figures per test set (default: %(default)s; 0 for none)")
+    r.add_argument("--burn-in", type=int, default=3, metavar="N",
+                   help="model calls per test set left out of the runtime (default: %(default)s)")
+    r.add_argument("--sparse", action=argparse.BooleanOptionalAction, default=None,
+                   help="treat depth 0 as 'no prediction' (scored on predicted pixels, density reported); "
+                        "default: the model's `sparse` attribute")
+    r.add_argument("--no-uncertainty", action="store_true", help="skip sparsification curves and AUSE")
+    r.add_argument("--out", default="eval_out", metavar="DIR",
+                   help="output folder: results, tables, plots and the prediction cache that makes "
+                        "an interrupted run resume (default: %(default)s)")
+    r.add_argument("--rerun", action="store_true",
+                   help="ignore cached predictions (e.g. after changing the model's code)")
+    r.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
+    r.set_defaults(_run=cmd_run)
+
+    rep = sub.add_parser("report", help="re-create tables and plots from OUT/results.json",
+                         description="Re-create summary.md/.tex, CSVs and plots from OUT/results.json "
+                                     "without running a model.")
+    rep.add_argument("out", metavar="OUT", help="an evaluation's output folder")
+    rep.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks on errors")
+    rep.set_defaults(_run=cmd_report)
+    return p
+
+
+def cmd_run(args) -> int:
+    from eval import report
+    from eval.models import create_model, parse_model_args
+    from eval.runner import Options, evaluate
+    from toolkit.pack import PackError, open_packs
+
+    kwargs = parse_model_args(args.model_arg)
+    if args.weights is not None:
+        if not Path(args.weights).exists():
+            raise UserError(f"--weights {args.weights}: no such file")
+        kwargs["weights"] = args.weights
+    if args.random_weights:
+        if args.weights:
+            raise UserError("give either --weights or --random-weights, not both")
+        kwargs["random_weights"] = True
+    inputs = None
+    if args.inputs is not None:
+        inputs = frozenset(x.strip() for x in args.inputs.split(",") if x.strip())
+    options = Options(setting=args.setting, inputs=inputs, alignment=args.alignment, views=args.views,
+                      max_source_views=args.max_source_views, input_sizes=dict(args.input_size),
+                      samples=args.samples, qualitatives=args.qualitatives, burn_in=args.burn_in,
+                      sparse=args.sparse, uncertainty=not args.no_uncertainty, rerun=args.rerun)
+    for p in args.packs:
+        if not Path(p).exists():
+            raise UserError(f"{p}: no such pack file or folder")
+    try:
+        packs = open_packs(args.packs)
+    except PackError as e:
+        raise UserError(str(e)) from None
+    names = [p.path.name for p in packs]
+    if len(set(names)) != len(names):
+        raise UserError(f"two packs have the same file name ({names}); each test set needs its own")
+    known = {p.path.name[:-3] if p.path.name.endswith(".h5") else p.path.stem for p in packs}
+    known |= {p.dataset for p in packs}
+    unknown = sorted(set(options.input_sizes) - known)
+    if unknown:
+        raise UserError(f"--input-size {unknown[0]}=...: no test set or dataset of that name among the packs "
+                        f"(known: {', '.join(sorted(known))})")
+    model = create_model(args.model, kwargs)
+    model_info = {"spec": args.model, "kwargs": kwargs}
+    out = Path(args.out)
+    print(f"evaluating {model.name} on {len(packs)} test set(s): {', '.join(names)} -> {out}", file=sys.stderr)
+    results = evaluate(packs, model, options, out, model_info,
+                       qualitative_fn=report.qualitative_writer(out) if args.qualitatives > 0 else None,
+                       progress=not args.quiet)
+    report.write_all(results, out)
+    print((out / "summary.md").read_text())
+    total_ok = sum(ts["summary"]["num_ok"] for ts in results["test_sets"])
+    total_failed = sum(ts["summary"]["num_failed"] for ts in results["test_sets"])
+    if total_failed:
+        print(f"warning: {total_failed} sample(s) failed; reasons in {out / 'failures.csv'}", file=sys.stderr)
+    if total_ok == 0:
+        raise UserError(f"no sample could be evaluated (all {total_failed} failed); see {out / 'failures.csv'}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from eval import report
+    path = Path(args.out) / "results.json"
+    if not path.is_file():
+        raise UserError(f"{path}: no such file (run `python -m eval run ... --out {args.out}` first)")
+    try:
+        results = json.loads(path.read_text())
+    except ValueError as e:
+        raise UserError(f"{path}: not valid JSON ({e})") from None
+    if results.get("format") != "rmvdkit-eval-results/1":
+        raise UserError(f"{path}: not an rmvdkit evaluation result (format {results.get('format')!r})")
+    report.write_all(results, args.out)
+    print(Path(args.out, "summary.md").read_text())
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted: finished predictions are cached under --out; run the same command to resume",
+              file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - every error reaches the user as one clear line
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        print("(run with --debug for the traceback)", file=sys.stderr)
+        return 1

@@ -1,0 +1,172 @@
+"""Sparsification curves and AUSE, vectorised (sort once, suffix sums).
+
+The reference procedure (lmb-freiburg/robustmvd, rmvd/eval/metrics.py `sparsification`), which
+these functions reproduce:
+
+1. Scored pixels: GT > 0 (and prediction != 0 for sparse models); n = their number.
+2. Rank them by decreasing uncertainty.
+3. For i = 0..99 remove the first k_i = int((n / 100) * i) ranked pixels and compute the absrel of
+   the remaining pixels, divided by the absrel of all n pixels; the point is (k_i / n, ratio).
+   Repeated k_i (n < 100) give one point.
+4. Interpolate those points linearly onto x = linspace(0, 0.99, 100) (np.interp, which holds
+   the end values constant); fewer than two points give an all-NaN curve.
+5. The oracle curve ranks by the true pointwise absrel, the prediction curve by the predicted
+   uncertainty; error curve = prediction - oracle; AUSE = sum(error curve) / 100.
+
+The reference removes pixels one at a time in a Python loop and recomputes the metric over the
+whole image at every step (seconds per sample). Here the removal order is one sort (of the
+errors for the oracle; of packed (uncertainty, index) keys for the prediction), and the
+remaining-pixel means for all 100 steps come from 100 segment sums of the sorted errors.
+
+Deviations, both for cases where the reference's result is undefined:
+- a sample whose base absrel is 0 (a perfect prediction) gets curves of 0 and AUSE 0 (the
+  reference divides 0 by 0 and reports NaN);
+- ties in the ranking are broken by pixel order (stable sort); the reference's order among
+  equal uncertainties is that of NumPy's unstable quicksort. Only tied uncertainties with
+  different errors can make the two differ.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+STEPS = 100
+FRACTIONS = np.linspace(0, 0.99, STEPS)
+
+
+def _removal_counts(n: int) -> np.ndarray:
+    # Same float expression as the reference: int((num_valid / 100) * i).
+    return np.unique(np.array([int((n / 100) * i) for i in range(STEPS)], dtype=np.int64))
+
+
+def _descending_keys(ranking: np.ndarray) -> np.ndarray:
+    """uint64 keys whose high words sort like `ranking` (float32) in decreasing order."""
+    r = np.ascontiguousarray(ranking, dtype=np.float32) + np.float32(0)   # -0.0 -> +0.0
+    bits = r.view(np.uint32)
+    if (r < 0).any():                       # negative floats: reverse their bit order
+        bits = np.where(bits >> 31, ~bits, bits | np.uint32(0x80000000))
+    else:
+        bits = bits | np.uint32(0x80000000)
+    np.invert(bits, out=bits)               # descending values first
+    keys = bits.astype(np.uint64)
+    keys <<= np.uint64(32)
+    return keys
+
+
+def _descending_order(ranking: np.ndarray) -> np.ndarray:
+    """Indices that sort `ranking` by decreasing value, ties by increasing index: one np.sort of
+    64-bit keys (order-preserving bits of the float32 ranking in the high word, the index in the
+    low word) instead of np.argsort, several times faster for millions of pixels."""
+    keys = _descending_keys(ranking)
+    keys |= np.arange(keys.size, dtype=np.uint64)
+    keys.sort()
+    return keys.view(np.uint32)[0::2] if np.little_endian else keys.view(np.uint32)[1::2]
+
+
+def _curve_from_sorted(sorted_err: np.ndarray) -> np.ndarray:
+    """Curve for errors already in removal order."""
+    n = sorted_err.size
+    counts = _removal_counts(n)
+    if n == 0 or counts.size < 2:
+        return np.full(STEPS, np.nan)
+    # sums of the segments between consecutive removal counts, then suffix sums over them
+    seg = np.add.reduceat(sorted_err, counts, dtype=np.float64)
+    remaining_sum = np.cumsum(seg[::-1])[::-1]
+    base = remaining_sum[0] / n
+    if base == 0:
+        return np.zeros(STEPS)
+    remaining = remaining_sum / (n - counts)
+    return np.interp(FRACTIONS, counts / n, remaining / base)
+
+
+def sparsification_curve(errors: np.ndarray, ranking: np.ndarray | None = None) -> np.ndarray:
+    """Curve (100,) of remaining-mean-error / mean-error after removing the pixels with the
+    highest `ranking` first (None: rank by the errors themselves, the oracle). `errors` and
+    `ranking` are 1-D over the scored pixels."""
+    errors = np.asarray(errors, dtype=np.float32).ravel()
+    if errors.size >= 2 ** 32:
+        raise ValueError("more than 2^32 scored pixels")
+    if ranking is None:
+        neg = np.negative(errors)
+        neg.sort()
+        return _curve_from_sorted(np.negative(neg, out=neg))       # descending, contiguous
+    return _curve_from_sorted(errors[_descending_order(np.asarray(ranking).ravel())])
+
+
+def sparsification(gt: np.ndarray, pred: np.ndarray, uncertainty: np.ndarray,
+                   mask: np.ndarray) -> dict:
+    """Oracle, prediction and error curves (each (100,) float64) and AUSE for one sample.
+
+    `mask` is the scored pixels (eval.metrics.eval_mask); all arrays at GT resolution."""
+    g = gt[mask].astype(np.float32, copy=False)
+    err = np.abs(pred[mask].astype(np.float32, copy=False) - g)
+    err /= g
+    unc = uncertainty[mask]
+    oracle = sparsification_curve(err)
+    predicted = sparsification_curve(err, unc)
+    error = predicted - oracle
+    ause = float(error.sum() / STEPS)
+    return {"oracle": oracle, "pred": predicted, "error": error,
+            "ause": ause if np.isfinite(ause) else float("nan")}
+
+
+def reference_sparsification_curve(gt: np.ndarray, pred: np.ndarray, uncertainty: np.ndarray,
+                                   mask: np.ndarray, max_steps: int | None = None) -> np.ndarray:
+    """The direct per-pixel procedure (slow; for tests and bench/eval_metrics.py only).
+
+    Removes ranked pixels one by one from a mask and recomputes the masked mean absrel over the
+    full image whenever the number removed reaches one of the 100 step counts, exactly as the
+    reference loop does (written independently from its description), including its ranking
+    key (uncertainty - min + 1) · mask in float32, so uncertainties closer than float32
+    resolution after that shift tie there and not in the vectorised version. `max_steps` stops
+    after that many steps (for timing a subset); the curve is then not meaningful."""
+    mask = mask.astype(np.float32).copy()
+    h, w = gt.shape
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pointwise = np.nan_to_num(np.abs(pred - gt) / gt, nan=0, posinf=0, neginf=0).astype(np.float32)
+
+    def masked_mean() -> float:
+        return float(np.sum(pointwise * mask) / np.sum(mask))
+
+    key = (uncertainty - uncertainty.min() + 1) * mask
+    flat_order = np.argsort(key, axis=None, kind="stable")[::-1]
+    # stable sort + reversal would remove equal keys last-index-first; undo that so ties go in
+    # pixel order like the vectorised version (irrelevant on continuous data)
+    flat_order = _ties_in_pixel_order(key.ravel(), flat_order)
+    num_valid = int(np.sum(mask.astype(bool)))
+    steps = [int((num_valid / 100) * i) for i in range(100)]
+    base = masked_mean()
+    xs, ys = [], []
+    removed = 0
+    done_steps = 0
+    for flat in flat_order.tolist():
+        if removed >= num_valid:
+            break
+        y, x = divmod(flat, w)
+        if mask[y, x] == 0:
+            raise RuntimeError("ranking reached an unscored pixel")
+        if removed in steps:
+            cur = masked_mean()
+            xs.append(removed / num_valid)
+            ys.append(cur / base if base != 0 else 0.0)
+            done_steps += 1
+            if max_steps is not None and done_steps >= max_steps:
+                break
+        mask[y, x] = 0
+        removed += 1
+    if len(xs) < 2:
+        return np.full(STEPS, np.nan)
+    return np.interp(FRACTIONS, xs, ys)
+
+
+def _ties_in_pixel_order(key: np.ndarray, order: np.ndarray) -> np.ndarray:
+    k = key[order]
+    # within each run of equal keys, reverse back to increasing pixel index
+    starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+    ends = np.r_[starts[1:], k.size]
+    if np.all(ends - starts == 1):
+        return order
+    out = order.copy()
+    for s, e in zip(starts, ends):
+        if e - s > 1:
+            out[s:e] = order[s:e][::-1]
+    return out
