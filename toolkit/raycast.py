@@ -43,8 +43,18 @@ class MeshScene:
         self._scene = rtcore_scene.EmbreeScene()
         TriangleMesh(self._scene, self.vertices, self.faces)
 
-    def cast(self, origins: np.ndarray, directions: np.ndarray, chunk: int = 1 << 20) -> Hits:
-        """Closest hit per ray. Origins (R, 3) or (3,), directions (R, 3), both world frame."""
+    def commit(self) -> None:
+        """Build the BVH now (Embree builds it lazily on the first query); call before
+        several threads query the scene at once."""
+        if not self._scene.is_committed:
+            self._scene.run(np.zeros((1, 3), np.float32), np.ones((1, 3), np.float32), output=1)
+
+    def cast(self, origins: np.ndarray, directions: np.ndarray, chunk: int = 1 << 20,
+             *, threads: int = 1) -> Hits:
+        """Closest hit per ray. Origins (R, 3) or (3,), directions (R, 3), both world frame.
+
+        `threads` > 1 casts chunks from a thread pool (embreex releases the GIL while Embree
+        traverses); leave it at 1 inside worker processes that already fill the cores."""
         directions = np.ascontiguousarray(directions, dtype=np.float32).reshape(-1, 3)
         origins = np.ascontiguousarray(
             np.broadcast_to(np.asarray(origins, dtype=np.float32), directions.shape))
@@ -53,10 +63,21 @@ class MeshScene:
         tri = np.empty(n, np.int32)
         u = np.empty(n, np.float32)
         v = np.empty(n, np.float32)
-        for s in range(0, n, chunk):
+
+        def run(s: int) -> None:
             e = min(n, s + chunk)
             r = self._scene.run(origins[s:e], directions[s:e], output=1)
             t[s:e], tri[s:e], u[s:e], v[s:e] = r["tfar"], r["primID"], r["u"], r["v"]
+
+        if threads > 1 and n > 1:
+            self.commit()
+            chunk = min(chunk, -(-n // (4 * threads)))
+            from concurrent.futures import ThreadPoolExecutor
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(run, range(0, n, chunk)))
+        else:
+            for s in range(0, n, chunk):
+                run(s)
         t[tri < 0] = np.inf
         return Hits(t=t, triangle=tri, u=u, v=v)
 
@@ -81,9 +102,9 @@ def camera_rays(K: np.ndarray, pose: np.ndarray, size: tuple[int, int],
 
 
 def render_depth(scene: MeshScene, K: np.ndarray, pose: np.ndarray,
-                 size: tuple[int, int]) -> np.ndarray:
+                 size: tuple[int, int], *, threads: int = 1) -> np.ndarray:
     """z-depth image (H, W) float32, 0 where nothing is hit."""
     origin, dirs = camera_rays(K, pose, size)
-    hits = scene.cast(origin, dirs)
+    hits = scene.cast(origin, dirs, threads=threads)
     depth = np.where(hits.hit, hits.t, 0).astype(np.float32)
     return depth.reshape(size)
