@@ -1,0 +1,425 @@
+"""Training the Robust MVD Baseline from packs: `python -m baseline train --packs PACK... --out DIR`.
+
+Per step: a batch of samples (4 source views drawn per sample; photometric and spatial
+augmentation applied alike to all views; eraser on source views), the paper's scale
+augmentation (baseline.augment.ScaleAugmentation), a multi-scale loss on inverse depth (L1 for
+the first `--l1-steps`, then the Laplace negative log-likelihood), Adam with a step schedule.
+
+Exact resume: every per-sample random choice comes from an RNG seeded with (seed, epoch, sample
+index); the sample order from DistributedSampler(seed).set_epoch(epoch); the remaining state
+(model, optimizer, scheduler, scale histogram and its RNG, torch RNG, step) is in the
+checkpoint. Checkpoints are written to a temporary name and renamed.
+
+Multi-GPU / multi-node: run under `torchrun`; with WORLD_SIZE > 1 the model is wrapped in
+DistributedDataParallel and each rank reads its share of the samples (DistributedSampler).
+
+Outputs in --out: checkpoints/last.pt (and step_*.pt every --checkpoint-every steps),
+weights.pt (plain state dict of the final model, loadable by the eval model "baseline"),
+metrics.csv (one row per --log-every steps), validation.csv, args.json.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from toolkit.errors import UserError
+
+from . import augment
+
+# loss weights per decoder scale, coarse (1/64) to fine (1/2), and the inverse-depth scaling
+# applied to prediction and GT inside the loss (values of the reference training setup)
+SCALE_WEIGHTS = (100 / 16, 100 / 16, 100 / 16, 100 / 8, 100 / 4, 100 / 2)
+
+
+@dataclass
+class TrainConfig:
+    packs: list
+    out: str
+    steps: int = 600_000
+    batch_size: int = 4
+    lr: float = 1e-4
+    milestones: tuple = (300_000, 400_000, 500_000)
+    gamma: float = 0.5
+    source_views: int = 4
+    input_size: tuple = (384, 768)
+    seed: int = 0
+    device: str = "cpu"
+    workers: int = 0
+    l1_steps: int = 2000
+    invdepth_scale: float = 1050.0
+    weight_decay: float = 1e-4
+    photometric: float = 1.0
+    eraser_prob: float = 0.5
+    spatial_jitter: float = 0.3
+    random_keyview: bool = True
+    scale_bins: int = 64
+    scale_augmentation: bool = True
+    checkpoint_every: int = 10_000
+    keep_checkpoints: bool = False
+    log_every: int = 10
+    val_pack: str | None = None
+    val_every: int = 10_000
+    val_samples: int | None = 20
+    val_max_source_views: int = 4
+    val_input_size: tuple | None = None
+    resume: bool = False
+    progress: bool = True
+    threads: int = 0
+
+
+# ---------------------------------------------------------------------------------------------
+# data
+
+class TrainingSamples(torch.utils.data.Dataset):
+    """Samples of one or more packs, augmented; item(i) for the current epoch."""
+
+    def __init__(self, pack_paths, cfg: TrainConfig):
+        from toolkit.pack import Pack
+
+        self.packs = [Pack(p) for p in pack_paths]
+        self.cfg = cfg
+        self.epoch = 0
+        self.index = []
+        for pi, pack in enumerate(self.packs):
+            self.index += [(pi, i) for i in range(len(pack))]
+        if not self.index:
+            raise UserError(f"training packs {list(map(str, pack_paths))} hold no samples")
+        self.view_depths = [p.has_view_depth() for p in self.packs]
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict:
+        return self.item(i, self.epoch)
+
+    def item(self, i: int, epoch: int) -> dict:
+        cfg = self.cfg
+        pi, si = self.index[i]
+        pack = self.packs[pi]
+        rng = np.random.default_rng([cfg.seed, epoch, i])
+        s = pack.sample(si, view_depths=self.view_depths[pi])
+        n = len(s["images"])
+        if n < 2:
+            raise UserError(f"{pack.path}: sample {s['name']} has {n} view(s); training needs 2 or more")
+        # keyview: any view with GT depth (per-view depth) or the sample's keyview
+        if self.view_depths[pi] and cfg.random_keyview:
+            candidates = [v for v in range(n) if s["view_depths"][v] is not None]
+            key = int(rng.choice(candidates)) if candidates else s["keyview_idx"]
+        else:
+            key = s["keyview_idx"]
+        key_depth = s["view_depths"][key] if self.view_depths[pi] and s["view_depths"][key] is not None \
+            else (s["depth"] if key == s["keyview_idx"] else None)
+        if key_depth is None:
+            key, key_depth = s["keyview_idx"], s["depth"]
+        others = [v for v in range(n) if v != key]
+        k = cfg.source_views
+        sources = list(rng.choice(others, size=k, replace=len(others) < k))
+        views = [key] + [int(v) for v in sources]
+        # poses relative to the chosen keyview
+        world_to_key = np.asarray(s["poses"][key], dtype=np.float64)   # pose of key w.r.t. pack keyview
+        key_inv = np.linalg.inv(world_to_key)
+        poses = [np.asarray(s["poses"][v], dtype=np.float64) @ key_inv for v in views]
+        poses[0] = np.eye(4)
+        images = [s["images"][v].astype(np.float32) / 255.0 for v in views]
+        Ks = [np.asarray(s["intrinsics"][v], dtype=np.float64) for v in views]
+        depths = [key_depth.astype(np.float32)] + [None] * k
+        images, Ks, depths = augment.scale_crop(images, Ks, depths, cfg.input_size, rng,
+                                                max_extra_scale=cfg.spatial_jitter)
+        ims = np.stack([im.transpose(2, 0, 1) for im in images]).astype(np.float32)
+        if cfg.photometric > 0:
+            ims = augment.photometric(ims, rng, cfg.photometric)
+        if cfg.eraser_prob > 0:
+            ims = augment.eraser(ims, rng, range(1, k + 1), prob=cfg.eraser_prob)
+        H, W = cfg.input_size
+        K_rel = np.stack([_relative(K, (H, W)) for K in Ks])
+        return {
+            "images": torch.from_numpy(ims - 0.4),                        # network normalisation
+            "intrinsics": torch.from_numpy(K_rel),
+            "poses": torch.from_numpy(np.stack(poses).astype(np.float32)),
+            "depth": torch.from_numpy(depths[0][None]),
+        }
+
+
+def _relative(K, size):
+    from .eval_model import relative_intrinsics
+    return relative_intrinsics(K, size)
+
+
+def batches(dataset: TrainingSamples, cfg: TrainConfig, rank: int, world: int, start_step: int):
+    """Yield (step, batch) from start_step on; the order depends only on (seed, epoch)."""
+    from torch.utils.data import DataLoader, DistributedSampler
+
+    sampler = DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True,
+                                 seed=cfg.seed, drop_last=True)
+    per_epoch = len(sampler) // cfg.batch_size
+    if per_epoch == 0:
+        raise UserError(f"batch size {cfg.batch_size} x {world} process(es) exceeds the "
+                        f"{len(dataset)} training samples")
+    step = start_step
+    while step < cfg.steps:
+        epoch, offset = divmod(step, per_epoch)
+        sampler.set_epoch(epoch)
+        dataset.set_epoch(epoch)
+        order = list(sampler)[offset * cfg.batch_size: per_epoch * cfg.batch_size]
+        batch_sampler = [order[j:j + cfg.batch_size] for j in range(0, len(order), cfg.batch_size)]
+        loader = DataLoader(dataset, batch_sampler=batch_sampler, num_workers=cfg.workers,
+                            persistent_workers=False)
+        for batch in loader:
+            yield step, batch
+            step += 1
+            if step >= cfg.steps:
+                return
+
+
+# ---------------------------------------------------------------------------------------------
+# loss
+
+def multiscale_loss(out: dict, gt_invdepth: torch.Tensor, laplace: bool, invdepth_scale: float):
+    """Sum over the six scales of weight × mean over valid GT pixels of the L1 error or the
+    Laplace NLL |a - gt|/b + log b (a, b for the scaled inverse depth). GT is resampled nearest;
+    a pixel counts where the nearest GT is valid."""
+    total = 0.0
+    parts = []
+    gt_mask = (gt_invdepth > 0).float()
+    for w, pred, log_b in zip(SCALE_WEIGHTS, out["invdepths"], out["invdepth_log_bs"]):
+        size = pred.shape[-2:]
+        gt = F.interpolate(gt_invdepth, size=size, mode="nearest") * invdepth_scale
+        m = F.interpolate(gt_mask, size=size, mode="nearest") == 1.0
+        err = (pred * invdepth_scale - gt).abs()
+        per_px = err * torch.exp(-log_b) + log_b if laplace else err
+        n = m.sum()
+        level = (per_px * m).sum() / n.clamp(min=1)
+        parts.append(level.detach())
+        total = total + w * level
+    return total, parts
+
+
+def regularisation(model, weight_decay: float):
+    """L2 on weights except biases and the prediction layers (as the reference setup)."""
+    reg = 0.0
+    for name, p in model.named_parameters():
+        if "pred" not in name and not name.endswith("bias"):
+            reg = reg + (p * p).sum() / 2.0
+    return reg * weight_decay
+
+
+# ---------------------------------------------------------------------------------------------
+# validation through the eval harness
+
+class ValidationUnavailable(Exception):
+    pass
+
+
+def validate(net, pack_path, cfg: TrainConfig, device) -> dict:
+    """absrel and inliers of the current network on a test pack, through the eval harness
+    (setting 'absolute', nearest source views). Kept small so it can follow the harness's API."""
+    try:
+        from eval.runner import Options, evaluate
+    except Exception as e:  # noqa: BLE001 - the harness is a separate package
+        raise ValidationUnavailable(f"the eval harness cannot be imported ({type(e).__name__}: {e})") from None
+    from toolkit.pack import Pack
+
+    from .eval_model import BaselineModel
+
+    pack = Pack(pack_path)
+    sizes = {pack.dataset: tuple(cfg.val_input_size)} if cfg.val_input_size else {}
+    was_training = net.training
+    net.eval()
+    try:
+        opts = Options(setting="absolute", views="nearest", max_source_views=cfg.val_max_source_views,
+                       samples=cfg.val_samples, qualitatives=0, burn_in=0, input_sizes=sizes)
+        res = evaluate([pack], BaselineModel(net, device), opts, out_dir=None,
+                       model_info={"name": "baseline-training"}, progress=False)
+    except TypeError as e:
+        raise ValidationUnavailable(f"the eval harness API differs from what training expects: {e}") from None
+    finally:
+        net.train(was_training)
+    avg = res["average"]
+    return {"absrel": avg.get("absrel"), "inliers103": avg.get("inliers103")}
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoints
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def save_checkpoint(path: Path, step, net, opt, sched, scale_aug, cfg) -> None:
+    _atomic_save({
+        "step": step,
+        "model": net.state_dict(),
+        "optimizer": opt.state_dict(),
+        "scheduler": sched.state_dict(),
+        "scale_augmentation": scale_aug.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+    }, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# the loop
+
+def _distributed():
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, 0
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Run (or resume) training; returns {"losses": {step: loss}, "validation": [...]}."""
+    from .network import RobustMVDNet
+
+    rank, world, local_rank = _distributed()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = torch.device(cfg.device)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise UserError("--device cuda requested but CUDA is not available")
+        if world > 1:
+            device = torch.device("cuda", local_rank)
+            torch.cuda.set_device(device)
+    for H in cfg.input_size:
+        if H % 64:
+            raise UserError(f"--input-size {cfg.input_size}: both sides must be multiples of 64")
+    out = Path(cfg.out)
+    ckpt_dir = out / "checkpoints"
+    if rank == 0:
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+    last = ckpt_dir / "last.pt"
+    if not cfg.resume and last.exists():
+        raise UserError(f"{out} already has a training run (checkpoints/last.pt); pass --resume to "
+                        "continue it or choose another --out")
+    if cfg.val_pack and not Path(cfg.val_pack).is_file():
+        raise UserError(f"--val-pack {cfg.val_pack}: no such pack file")
+
+    torch.manual_seed(cfg.seed)
+    net = RobustMVDNet().to(device)
+    try:    # the fused kernel is much faster on CPU for 42M parameters
+        opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, fused=True)
+    except (RuntimeError, TypeError):
+        opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=list(cfg.milestones), gamma=cfg.gamma)
+    scale_aug = augment.ScaleAugmentation(bins=cfg.scale_bins, seed=cfg.seed)
+    start = 0
+    if cfg.resume and last.exists():
+        state = torch.load(last, map_location=device, weights_only=False)
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        scale_aug.load_state_dict(state["scale_augmentation"])
+        torch.set_rng_state(state["torch_rng"])
+        start = int(state["step"])
+    if rank == 0:
+        (out / "args.json").write_text(json.dumps(
+            {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()}, indent=1))
+    model = net
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            net, device_ids=[device.index] if device.type == "cuda" else None)
+
+    dataset = TrainingSamples(cfg.packs, cfg)
+    metrics_path = out / "metrics.csv"
+    val_path = out / "validation.csv"
+    fields = ["step", "loss", "nll_or_l1_finest", "regularisation", "lr", "scale_factor", "seconds"]
+    if rank == 0 and not metrics_path.exists():
+        with metrics_path.open("w", newline="") as f:
+            csv.writer(f).writerow(fields)
+    bar = None
+    if rank == 0 and cfg.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=cfg.steps, initial=start, desc="train", unit="step", dynamic_ncols=True)
+
+    losses, vals = {}, []
+    net.train()
+    t_last = time.time()
+    for step, batch in batches(dataset, cfg, rank, world, start):
+        # scale augmentation, sample by sample, in the training loop (it keeps state)
+        inv_gts, poses, factors, adds = [], [], [], []
+        for b in range(batch["depth"].shape[0]):
+            inv, p, f, add = scale_aug.apply(batch["depth"][b], batch["poses"][b],
+                                             rescale=cfg.scale_augmentation)
+            inv_gts.append(inv)
+            poses.append(p)
+            factors.append(f)
+            adds.append(add)
+        add = np.sum(adds, axis=0)
+        if world > 1:   # one shared histogram across ranks
+            import torch.distributed as dist
+            t = torch.from_numpy(add).to(device)
+            dist.all_reduce(t)
+            add = t.cpu().numpy()
+        scale_aug.update(add)
+        gt = torch.stack(inv_gts).to(device)
+        poses = torch.stack(poses).to(device)
+        images = batch["images"].to(device)
+        K = batch["intrinsics"].to(device)
+        v = images.shape[1]
+        outputs = model([images[:, i] for i in range(v)], [K[:, i] for i in range(v)],
+                        [poses[:, i] for i in range(v)], 0)
+        laplace = step >= cfg.l1_steps
+        data_loss, parts = multiscale_loss(outputs, gt, laplace, cfg.invdepth_scale)
+        reg = regularisation(net, cfg.weight_decay) if cfg.weight_decay > 0 else torch.zeros((), device=device)
+        loss = data_loss + reg
+        if not torch.isfinite(loss):
+            raise RuntimeError(f"step {step}: loss is not finite ({float(loss)})")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        done = step + 1
+        losses[step] = float(loss.detach())
+        if rank == 0:
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f"{losses[step]:.4g}", lr=f"{opt.param_groups[0]['lr']:.2g}")
+            if done % cfg.log_every == 0 or done == cfg.steps:
+                now = time.time()
+                with metrics_path.open("a", newline="") as f:
+                    csv.writer(f).writerow([step, f"{losses[step]:.6g}", f"{float(parts[-1]):.6g}",
+                                            f"{float(reg.detach()):.6g}", f"{opt.param_groups[0]['lr']:.6g}",
+                                            f"{float(np.mean(factors)):.6g}", f"{now - t_last:.3f}"])
+                t_last = now
+            if done % cfg.checkpoint_every == 0 or done == cfg.steps:
+                save_checkpoint(last, done, net, opt, sched, scale_aug, cfg)
+                if cfg.keep_checkpoints:
+                    save_checkpoint(ckpt_dir / f"step_{done:07d}.pt", done, net, opt, sched, scale_aug, cfg)
+            if cfg.val_pack and (done % cfg.val_every == 0 or done == cfg.steps):
+                try:
+                    r = validate(net, cfg.val_pack, cfg, device)
+                except ValidationUnavailable as e:
+                    print(f"validation skipped: {e}")
+                else:
+                    r = {"step": done, **r}
+                    vals.append(r)
+                    new = not val_path.exists()
+                    with val_path.open("a", newline="") as f:
+                        w = csv.DictWriter(f, fieldnames=["step", "absrel", "inliers103"])
+                        if new:
+                            w.writeheader()
+                        w.writerow(r)
+    if bar is not None:
+        bar.close()
+    if rank == 0:
+        _atomic_save(net.state_dict(), out / "weights.pt")
+    return {"losses": losses, "validation": vals}

@@ -1,0 +1,126 @@
+"""Robust MVD Baseline network: conformance with the reference implementation, the published
+state-dict layout, and the eval model's weight handling."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from baseline import conformance
+from baseline.eval_model import WEIGHTS_ENV, create, relative_intrinsics
+from baseline.network import RobustMVDNet
+from toolkit.errors import UserError
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # the CPU is shared: one torch thread avoids OpenMP stalls under load (restored afterwards)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def formula_weights():
+    return conformance.formula_state_dict()
+
+
+def test_conformance_data_is_the_reference_copy():
+    # the project's copy must equal ../shared's (when present)
+    from pathlib import Path
+    shared = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "baseline"
+    if not shared.is_dir():
+        pytest.skip("../shared/reference/baseline not available")
+    for name in (conformance.MANIFEST, conformance.REFERENCE_IO):
+        assert (shared / name).read_bytes() == (conformance.DATA_DIR / name).read_bytes(), name
+
+
+def test_state_dict_layout_is_the_published_one():
+    manifest = conformance.load_manifest()
+    net = RobustMVDNet()
+    sd = net.state_dict()
+    assert list(sd) == list(manifest)                              # names, in order
+    assert [tuple(v.shape) for v in sd.values()] == list(manifest.values())
+    assert sum(v.numel() for v in sd.values()) == 42_192_877
+    assert conformance.layout_mismatches(sd) == []
+
+
+def test_strict_load_of_published_layout(tmp_path, formula_weights):
+    # a plain state dict built only from the manifest (as the published checkpoint is) loads
+    # strictly, and through the eval model's --weights path
+    net = RobustMVDNet()
+    net.load_state_dict(formula_weights, strict=True)
+    for k, v in net.state_dict().items():
+        assert torch.equal(v, formula_weights[k])
+    path = tmp_path / "robustmvd_like.pt"
+    torch.save(formula_weights, path)
+    model = create(weights=str(path))
+    assert model.name == "baseline"
+    assert torch.equal(model.net.state_dict()["decoder.pred_5.0.bias"], formula_weights["decoder.pred_5.0.bias"])
+    # a wrong layout is refused with the offending tensor named
+    bad = dict(formula_weights)
+    bad["decoder.pred_5.0.bias"] = torch.zeros(3)
+    torch.save(bad, tmp_path / "bad.pt")
+    with pytest.raises(UserError, match="pred_5.0.bias"):
+        create(weights=str(tmp_path / "bad.pt"))
+
+
+def test_conformance_all_scales(formula_weights):
+    rows = conformance.compare(RobustMVDNet())
+    assert len(rows) == 12
+    bad = [r for r in rows if not r["ok"]]
+    assert not bad, bad
+    assert {r["output"] for r in rows} == {f"{n}_scale{s}" for n in ("invdepth", "invdepth_log_b") for s in range(6)}
+
+
+def test_eval_model_refuses_without_weights(monkeypatch, tmp_path):
+    monkeypatch.delenv(WEIGHTS_ENV, raising=False)
+    with pytest.raises(UserError, match="no weights"):
+        create()
+    with pytest.raises(UserError, match="no such file"):
+        create(weights=str(tmp_path / "missing.pt"))
+    m = create(random_weights="true")            # CLI passes strings
+    assert m.name == "baseline-random"
+
+
+def test_eval_model_env_weights_and_outputs(monkeypatch, tmp_path, formula_weights):
+    """Weights from the environment variable; the eval model's input preparation (uint8 images,
+    pixel-centre intrinsics) equals the reference's on the conformance inputs, and its outputs
+    are depth = 1/invdepth, uncertainty = exp(log b)/invdepth, 0 where invdepth is 0."""
+    io = dict(np.load(conformance.DATA_DIR / conformance.REFERENCE_IO))
+    io["images"] = io["images"].round()                  # the harness hands models uint8 images
+    path = tmp_path / "w.pt"
+    torch.save(formula_weights, path)
+    monkeypatch.setenv(WEIGHTS_ENV, str(path))
+    model = create()
+    images = [np.ascontiguousarray(im.transpose(1, 2, 0)).astype(np.uint8) for im in io["images"]]
+    # the reference's relative intrinsics are K/W with pixel corners at 0; ours have centres at 0
+    Ks = [K.astype(np.float64) - np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]]) for K in io["intrinsics"]]
+    assert np.allclose(relative_intrinsics(Ks[0], (192, 256)), io["intrinsics"][0] / [[256], [192], [1]])
+    out = model({"images": images, "intrinsics": Ks, "poses": list(io["poses"]), "keyview_idx": 0,
+                 "depth_range": None})
+    with torch.no_grad():
+        ref = model.net(*conformance.reference_inputs(io))
+    inv = ref["invdepth"][0, 0].numpy()
+    log_b = ref["invdepth_log_b"][0, 0].numpy()
+    assert out["depth"].shape == (96, 128) and out["depth"].dtype == np.float32
+    valid = inv > 0
+    assert valid.mean() > 0.2 and (~valid).any()
+    assert np.all(out["depth"][~valid] == 0) and np.all(out["depth_uncertainty"][~valid] == 0)
+    np.testing.assert_allclose(out["depth"][valid], 1 / inv[valid], rtol=1e-5)
+    np.testing.assert_allclose(out["depth_uncertainty"][valid], np.exp(log_b[valid]) / inv[valid], rtol=1e-5)
+
+
+def test_eval_model_resizes_to_multiple_of_64():
+    model = create(random_weights=True)
+    rng = np.random.default_rng(0)
+    images = [rng.integers(0, 255, (100, 150, 3), dtype=np.uint8) for _ in range(2)]
+    K = np.array([[120.0, 0, 74.5], [0, 120.0, 49.5], [0, 0, 1]])
+    T = np.eye(4)
+    T[0, 3] = -0.1
+    out = model({"images": images, "intrinsics": [K, K], "poses": [np.eye(4), T], "keyview_idx": 0,
+                 "depth_range": None})
+    assert out["depth"].shape == (64, 96)                           # (128, 192) / 2
+    with pytest.raises(UserError, match="needs poses"):
+        model({"images": images, "intrinsics": [K, K], "poses": None, "keyview_idx": 0})

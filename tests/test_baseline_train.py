@@ -1,0 +1,117 @@
+"""Training the baseline on a small synthetic pack (CPU): the loss and the validation absrel go
+down, and a resumed run reproduces the next step's loss exactly."""
+from __future__ import annotations
+
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _baseline_helpers import make_pack  # noqa: E402
+
+from baseline.train import TrainConfig, TrainingSamples, train, validate  # noqa: E402
+from baseline.network import RobustMVDNet  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # the CPU is shared: one torch thread avoids OpenMP stalls under load (restored afterwards)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+STEPS = 24
+
+
+@pytest.fixture(scope="module")
+def packs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("baseline_packs")
+    # one scene to fit, and a test pack of the same scene (the run is far too short to generalise)
+    return make_pack(d / "synthetic.train.h5", 1, seed=1), make_pack(d / "synthetic.test.h5", 1, seed=1, split="test")
+
+
+def _config(train_pack, out, val_pack=None, **kw):
+    base = dict(packs=[str(train_pack)], out=str(out), steps=STEPS, batch_size=1, lr=2e-4,
+                milestones=(20,), source_views=4, input_size=(64, 128), seed=3, threads=1,
+                l1_steps=STEPS - 4, photometric=0.0, eraser_prob=0.0, scale_augmentation=False,
+                spatial_jitter=0.0, random_keyview=False,
+                checkpoint_every=STEPS - 1, keep_checkpoints=True, log_every=1,
+                val_pack=str(val_pack) if val_pack else None, val_every=STEPS, val_samples=2,
+                val_max_source_views=2, progress=False)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_training_item_geometry(packs):
+    """Training items are consistent: with augmentation on, the key depth and each source's
+    pose and intrinsics reproject key pixels onto matching colours in the source."""
+    cfg = _config(packs[0], "/nonexistent", spatial_jitter=0.3, random_keyview=True)
+    ds = TrainingSamples(cfg.packs, cfg)
+    item = ds.item(0, epoch=1)
+    ims = (item["images"] + 0.4).numpy()                          # (5, 3, 64, 128) in [0, 1]
+    depth = item["depth"][0].numpy()
+    h, w = depth.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    Kk = item["intrinsics"][0].numpy().astype(np.float64) * [[w], [h], [1]]
+    Kk[0, 2] -= 0.5
+    Kk[1, 2] -= 0.5
+    good = depth > 0
+    X = np.linalg.inv(Kk) @ np.stack([xs[good], ys[good], np.ones(good.sum())]) * depth[good]
+    errs, shuffled = [], []
+    for v in range(1, 5):
+        T = item["poses"][v].numpy().astype(np.float64)
+        Xs = T[:3, :3] @ X + T[:3, 3:4]
+        uv = (Kk @ Xs)[:2] / (Kk @ Xs)[2]
+        ok = (uv[0] >= 0) & (uv[0] <= w - 1) & (uv[1] >= 0) & (uv[1] <= h - 1) & (Xs[2] > 0)
+        ui, vi = np.round(uv[0, ok]).astype(int), np.round(uv[1, ok]).astype(int)
+        key_col = ims[0][:, good][:, ok]
+        src_col = ims[v][:, vi, ui]
+        errs.append(np.abs(key_col - src_col).mean())
+        shuffled.append(np.abs(key_col - src_col[:, np.random.default_rng(0).permutation(ok.sum())]).mean())
+    assert np.mean(errs) < 0.4 * np.mean(shuffled), (errs, shuffled)
+
+
+def test_tiny_training_lowers_loss_and_absrel_and_resumes_exactly(packs, tmp_path):
+    train_pack, val_pack = packs
+    out = tmp_path / "run"
+    cfg = _config(train_pack, out, val_pack)
+    # validation absrel of the initial network (same seed, same initialisation as training)
+    torch.manual_seed(cfg.seed)
+    absrel_before = validate(RobustMVDNet(), str(val_pack), cfg, torch.device("cpu"))["absrel"]
+    res = train(cfg)
+    losses = [res["losses"][s] for s in range(STEPS)]
+    assert all(np.isfinite(losses))
+    # L1 phase (steps 0..STEPS-5), then the Laplace NLL
+    first, last = np.mean(losses[:3]), np.mean(losses[STEPS - 7:STEPS - 4])
+    assert last < 0.65 * first, losses
+    absrel_after = res["validation"][-1]["absrel"]
+    print(f"losses {[round(x) for x in losses]}; absrel {absrel_before:.1f}% -> {absrel_after:.1f}%")
+    assert absrel_after < 0.7 * absrel_before, (absrel_before, absrel_after)
+    # outputs of the run
+    assert (out / "weights.pt").is_file() and (out / "checkpoints" / "last.pt").is_file()
+    rows = (out / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("step,loss") and len(rows) == STEPS + 1
+    assert (out / "validation.csv").read_text().splitlines()[0] == "step,absrel,inliers103"
+    # the final weights are a plain state dict the eval model loads
+    from baseline.eval_model import create
+    model = create(weights=str(out / "weights.pt"))
+    assert model.name == "baseline"
+
+    # resume from the checkpoint after step STEPS-1: the next step's loss is identical
+    out2 = tmp_path / "resumed"
+    (out2 / "checkpoints").mkdir(parents=True)
+    shutil.copy(out / "checkpoints" / f"step_{STEPS - 1:07d}.pt", out2 / "checkpoints" / "last.pt")
+    res2 = train(_config(train_pack, out2, resume=True, keep_checkpoints=False))
+    assert list(res2["losses"]) == [STEPS - 1]
+    assert res2["losses"][STEPS - 1] == res["losses"][STEPS - 1]
+
+    # a second run into the same folder without --resume is refused
+    from toolkit.errors import UserError
+    with pytest.raises(UserError, match="--resume"):
+        train(_config(train_pack, out))
