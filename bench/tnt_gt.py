@@ -1,0 +1,106 @@
+"""Benchmark of the T&T GT-depth stage (toolkit.gt_depth): prints one JSON object.
+
+For each cloud size (a child process per size, so peak memory is that size's alone):
+surfel-scene build time (per million points), peak RSS, GT depth time per 1962x1092 view
+(the published T&T image size, f = 1164.7), and its rays/s against bare Embree casting of the
+same surfel triangles with the same rays in the same run.
+
+The cloud is a laser-scan-like sample of the synthetic T&T scene of tests/_tnt_helpers.py
+(2 mm noise, 0.5 % floating outliers). Usage:
+
+    python bench/tnt_gt.py                     # 2M and 5M points, extrapolated to 20M
+    python bench/tnt_gt.py --points 20000000   # measure 20M directly (about 8 GB peak)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child(num_points: int, views: int, threads: int) -> dict:
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from _tnt_helpers import make_scene, sample_scan
+
+    from toolkit.gt_depth import SurfelScene, render_gt_depth
+    from toolkit.raycast import camera_rays
+
+    scene = make_scene(num_views=12, size=(1092, 1962))
+    K = np.array([[1164.7, 0, 981.0], [0, 1164.7, 546.0], [0, 0, 1]])
+    pts = sample_scan(scene, num_points, seed=0)
+    rss_cloud = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    t0 = time.perf_counter()
+    surf = SurfelScene(pts)
+    surf.mesh.cast(np.zeros(3), np.array([[0, 0, 1.0]]))   # Embree builds its BVH lazily
+    build = time.perf_counter() - t0
+    del pts
+    size = (1092, 1962)
+    gt_times, bare_times = [], []
+    for i in range(views):
+        pose = scene.poses[(i * 5) % len(scene.poses)]
+        t = time.perf_counter()
+        depth = render_gt_depth(surf, K, pose, size, crop=scene.crop, threads=threads)
+        gt_times.append(time.perf_counter() - t)
+        origin, dirs = camera_rays(K, pose, size)
+        t = time.perf_counter()
+        surf.mesh.cast(origin, dirs, threads=threads)
+        bare_times.append(time.perf_counter() - t)
+    rays = size[0] * size[1]
+    gt = float(np.median(gt_times))
+    bare = float(np.median(bare_times))
+    return {
+        "points": num_points,
+        "surfels_kept": surf.stats.kept,
+        "build_s": round(build, 2),
+        "build_s_per_million_points": round(build / (num_points / 1e6), 2),
+        "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2, 2),
+        "rss_after_cloud_gb": round(rss_cloud / 1024, 2),
+        "gt_depth_s_per_view": round(gt, 3),
+        "gt_rays_per_s": round(rays / gt),
+        "bare_embree_s_per_view": round(bare, 3),
+        "bare_embree_rays_per_s": round(rays / bare),
+        "gt_vs_bare_time_ratio": round(gt / bare, 2),
+        "valid_fraction_last_view": round(float((depth > 0).mean()), 3),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=lambda s: [int(float(x)) for x in s.split(",")],
+                    default=[2_000_000, 5_000_000], help="cloud sizes, comma-separated")
+    ap.add_argument("--views", type=int, default=3, help="views timed per size")
+    ap.add_argument("--threads", type=int, default=2, help="Embree casting threads")
+    ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child is not None:
+        print(json.dumps(child(args.child, args.views, args.threads)))
+        return
+    runs = []
+    for n in args.points:
+        out = subprocess.run([sys.executable, __file__, "--child", str(n), "--views",
+                              str(args.views), "--threads", str(args.threads)],
+                             capture_output=True, text=True, check=True)
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    result = {"benchmark": "tnt_gt", "image_size": [1092, 1962], "threads": args.threads,
+              "runs": runs,
+              "note": "CPU shared with other work while measured; figures are under load"}
+    if max(args.points) < 20_000_000 and len(runs) >= 2:
+        # build time and memory grow linearly with the cloud: fit a + b·N through the runs
+        import numpy as np
+        n = np.array([r["points"] for r in runs], float)
+        for key in ("build_s", "peak_rss_gb"):
+            b, a = np.polyfit(n, [r[key] for r in runs], 1)
+            result[f"{key}_20M_extrapolated"] = round(float(a + b * 2e7), 2)
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,333 @@
+"""GT depth from a laser-scan point cloud by Embree ray casting of oriented surfels.
+
+A point cloud has nothing for a ray to hit, and projecting points without occlusion lets far
+surfaces show through near ones. So every point becomes a small oriented disc (a "surfel"):
+
+1. Local geometry from the k nearest neighbours (Open3D's nearest-neighbour search): spacing
+   s_i = distance to the k-th neighbour, normal n_i = smallest principal axis of the neighbours.
+2. Floating points are dropped: a point farther than `offplane_ratio`·s_i from its neighbours'
+   plane, or whose spacing exceeds `isolation_ratio` times the median spacing of its
+   neighbours or `max_spacing_ratio` times the median spacing of the whole cloud, is not part
+   of a surface.
+3. Each remaining point becomes one equilateral triangle in its tangent plane (random in-plane
+   rotation) with inradius r_i = `surfel_scale`·s_i; the triangles go into one Embree scene
+   (toolkit.raycast.MeshScene), so near surfaces occlude far ones.
+4. Support: a hit counts only within `support_scale`·r_i of the surfel's GT point; a ray whose
+   hit lacks support is cast again from just behind it (`recast_rounds` times). The default 2
+   accepts the whole triangle (its corners are at 2 r_i), which needs no re-casting; smaller
+   values make the surfels act as discs at the cost of extra casts.
+
+Per view, after casting, pixels are invalidated where
+- the hit lies outside the crop volume (it still occludes what is behind it);
+- the incidence angle between ray and surfel normal exceeds `max_incidence_deg` (grazing);
+- the depth is discontinuous. Seeds are adjacent pixel pairs where neither pixel's surfel plane
+  explains the other's point to within `edge_rel` of the depth (one bad normal alone is not a
+  discontinuity), or where one ray misses. The nearer pixel of a pair carries surfels sticking
+  out past the silhouette: pixels of its surface (depth within 5 % of the seed's) within
+  w = min(`edge_window_px`, ceil(r·f/z) + 1) pixels are removed. On the far side only the
+  seed pixel itself goes (`edge_far_px` = 1; larger widens it). Background seen through a gap
+  between nearer surfels (see-through) is a far seed surrounded by near seeds, so it goes too.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from toolkit.errors import UserError
+
+
+@dataclass(frozen=True)
+class GtDepthParams:
+    knn: int = 8                    # neighbours for spacing, normal and floating tests
+    isolation_ratio: float = 4.0    # floating if s_i > ratio · median(s_j of the neighbours)
+    max_spacing_ratio: float = 10.0  # floating if s_i > ratio · median spacing of the cloud
+    offplane_ratio: float = 0.5     # floating if off the neighbours' plane by > ratio · s_i
+    surfel_scale: float = 0.8       # triangle inradius r_i = scale · s_i
+    support_scale: float = 2.0      # a hit counts within support_scale · r_i of the point
+    recast_rounds: int = 3          # re-casts of rays whose hit lacks that support
+    max_incidence_deg: float = 80.0  # grazing-angle limit between ray and normal
+    edge_window_px: int = 4         # largest discontinuity search radius, pixels (near side)
+    edge_far_px: int = 1            # search radius on the far side of a discontinuity
+    edge_rel: float = 0.01          # relative depth disagreement counted as a discontinuity
+    seed: int = 0                   # in-plane rotation of the surfel triangles
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+PARAM_HELP = {
+    "knn": "neighbours for spacing, normal and the floating-point tests",
+    "isolation_ratio": "floating point if its spacing exceeds this x the median spacing of "
+                       "its neighbours",
+    "max_spacing_ratio": "floating point if its spacing exceeds this x the cloud's median "
+                         "spacing",
+    "offplane_ratio": "floating point if farther than this x its spacing from its "
+                      "neighbours' plane",
+    "surfel_scale": "surfel triangle inradius = this x the point's spacing",
+    "support_scale": "a hit counts within this x the inradius of the surfel's point (2 = the "
+                     "whole triangle); others are cast again from behind",
+    "recast_rounds": "how often a ray without support is cast again",
+    "max_incidence_deg": "grazing filter: largest angle between ray and surfel normal",
+    "edge_window_px": "largest discontinuity search radius (near side), pixels",
+    "edge_far_px": "discontinuity search radius on the far side, pixels",
+    "edge_rel": "relative off-plane distance counted as a depth discontinuity",
+    "seed": "seed of the surfels' in-plane rotations",
+}
+
+
+@dataclass
+class CloudStats:
+    points: int
+    kept: int
+    floating: int
+    median_spacing: float
+
+
+class SurfelScene:
+    """Embree scene of disc surfels built from a point cloud (see the module docstring)."""
+
+    def __init__(self, points: np.ndarray, params: GtDepthParams = GtDepthParams(),
+                 chunk: int = 1 << 20, progress: bool = False):
+        import open3d.core as o3c
+
+        from toolkit.raycast import MeshScene
+
+        self.params = params
+        pts = np.ascontiguousarray(points, dtype=np.float32)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) <= params.knn:
+            raise UserError(f"GT point cloud: need more than {params.knn} points (N, 3), got "
+                            f"{pts.shape}")
+        n, k = len(pts), params.knn
+        nns = o3c.nns.NearestNeighborSearch(o3c.Tensor.from_numpy(pts))
+        nns.knn_index()
+        spacing = np.empty(n, np.float32)
+        normals = np.empty((n, 3), np.float32)
+        offplane = np.empty(n, np.float32)
+        neigh = np.empty((n, k), np.int32)
+        rng = range(0, n, chunk)
+        if progress:
+            from tqdm import tqdm
+            rng = tqdm(rng, desc="surfels: neighbours", unit="chunk", dynamic_ncols=True)
+        for s in rng:
+            e = min(n, s + chunk)
+            idx, d2 = nns.knn_search(o3c.Tensor.from_numpy(pts[s:e]), k + 1)
+            idx, d2 = idx.numpy()[:, 1:], d2.numpy()[:, 1:]   # drop the point itself
+            neigh[s:e] = idx
+            spacing[s:e] = np.sqrt(d2.max(1))
+            nb = pts[idx]                          # (c, k, 3)
+            c = nb.mean(1)
+            q = nb - c[:, None]
+            cov = [(q[:, :, i] * q[:, :, j]).sum(1, dtype=np.float64)
+                   for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
+            nrm = _smallest_eigenvector(*cov)
+            normals[s:e] = nrm
+            offplane[s:e] = np.abs(((pts[s:e] - c) * nrm).sum(1))
+            del nb, q, cov
+        del nns
+        med_neigh = np.empty(n, np.float32)
+        half = k // 2
+        for s in range(0, n, chunk):
+            e = min(n, s + chunk)
+            med_neigh[s:e] = np.partition(spacing[neigh[s:e]], half, axis=1)[:, half]
+        del neigh
+        global_median = float(np.median(spacing))
+        floating = ((offplane > params.offplane_ratio * spacing)
+                    | (spacing > params.isolation_ratio * med_neigh)
+                    | (spacing > params.max_spacing_ratio * global_median))
+        keep = np.flatnonzero(~floating)
+        if len(keep) == 0:
+            raise UserError("GT point cloud: every point was classified as floating")
+        self.stats = CloudStats(points=n, kept=len(keep), floating=int(floating.sum()),
+                                median_spacing=global_median)
+        self.centres = pts[keep]
+        self.normals = normals[keep]
+        self.radii = (params.surfel_scale * spacing[keep]).astype(np.float32)
+        del pts, normals, spacing, offplane, med_neigh
+        verts = _triangles(self.centres, self.normals, self.radii, params.seed)
+        faces = np.arange(3 * len(keep), dtype=np.int32).reshape(-1, 3)
+        self.mesh = MeshScene(verts.reshape(-1, 3), faces)
+        del verts, faces
+        # MeshScene keeps its own copy for reference; Embree holds what it needs.
+        self.mesh.vertices = None
+        self.mesh.faces = None
+
+    def cast(self, origins: np.ndarray, dirs: np.ndarray, threads: int = 1):
+        """(t, surfel index or -1) for rays (R, 3); hits outside the surfel disc are recast."""
+        dirs = np.ascontiguousarray(dirs, np.float32)
+        if self.params.support_scale >= 2.0:
+            # the whole triangle lies within 2 r_i of its point: every hit is supported
+            h = self.mesh.cast(origins, dirs, threads=threads)
+            return h.t, h.triangle.astype(np.int64)
+        origins = np.broadcast_to(np.asarray(origins, np.float64), dirs.shape)
+        t_total = np.zeros(len(dirs), np.float64)
+        surfel = np.full(len(dirs), -1, np.int64)
+        todo = np.arange(len(dirs))
+        o = origins
+        for rnd in range(self.params.recast_rounds + 1):
+            h = self.mesh.cast(o, dirs[todo], threads=threads)
+            hit = h.hit
+            idx = h.triangle.astype(np.int64)
+            t = h.t.astype(np.float64)
+            tt = t_total[todo] + np.where(hit, t, 0)
+            x = origins[todo] + tt[:, None] * dirs[todo]
+            ok = hit.copy()
+            ok[hit] = (np.linalg.norm(x[hit] - self.centres[idx[hit]], axis=1)
+                       <= self.params.support_scale * self.radii[idx[hit]])
+            good = todo[ok]
+            t_total[good] = tt[ok]
+            surfel[good] = idx[ok]
+            retry = hit & ~ok
+            if rnd == self.params.recast_rounds or not retry.any():
+                break
+            todo = todo[retry]
+            # just behind the rejected hit: a relative step well below any depth tolerance
+            tt = tt[retry] * (1 + 1e-6) + 1e-6
+            t_total[todo] = tt
+            o = origins[todo] + tt[:, None] * dirs[todo]
+        t_total[surfel < 0] = np.inf
+        return t_total, surfel
+
+
+def _smallest_eigenvector(a, b, c, d, e, f) -> np.ndarray:
+    """Unit eigenvectors (N, 3) float32 of the smallest eigenvalue of the symmetric 3×3
+    matrices [[a, d, e], [d, b, f], [e, f, c]] (closed form: much faster than batched eigh)."""
+    m = (a + b + c) / 3
+    a0, b0, c0 = a - m, b - m, c - m
+    p2 = (a0 * a0 + b0 * b0 + c0 * c0 + 2 * (d * d + e * e + f * f)) / 6
+    p = np.sqrt(np.maximum(p2, 1e-300))
+    det = (a0 * (b0 * c0 - f * f) - d * (d * c0 - f * e) + e * (d * f - b0 * e)) / (2 * p ** 3)
+    phi = np.arccos(np.clip(det, -1, 1)) / 3
+    lam = m + 2 * p * np.cos(phi + 2 * np.pi / 3)          # the smallest root
+    r0 = np.stack([a - lam, d, e], 1)
+    r1 = np.stack([d, b - lam, f], 1)
+    r2 = np.stack([e, f, c - lam], 1)
+    # the null vector is the largest cross product of two rows of (A − λI)
+    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], 1)
+    norms = np.linalg.norm(cands, axis=2)
+    best = norms.argmax(1)
+    v = cands[np.arange(len(a)), best]
+    nv = norms[np.arange(len(a)), best][:, None]
+    v = np.where(nv > 0, v / np.where(nv > 0, nv, 1), [[0.0, 0.0, 1.0]])
+    return v.astype(np.float32)
+
+
+def _triangles(centres, normals, radii, seed) -> np.ndarray:
+    """(N, 3, 3) float32: equilateral triangles in each tangent plane, inradius = radii."""
+    n = len(centres)
+    out = np.empty((n, 3, 3), np.float32)
+    rng = np.random.default_rng(seed)
+    chunk = 1 << 21
+    for s in range(0, n, chunk):
+        e = min(n, s + chunk)
+        nrm = normals[s:e].astype(np.float64)
+        helper = np.where(np.abs(nrm[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
+        u = np.cross(nrm, helper)
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        v = np.cross(nrm, u)
+        phi = rng.uniform(0, 2 * np.pi, e - s)
+        for j in range(3):
+            a = phi + j * 2 * np.pi / 3
+            # circumradius of an equilateral triangle = 2 × inradius
+            off = (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v) * (2 * radii[s:e, None])
+            out[s:e, j] = centres[s:e] + off
+    return out
+
+
+def render_gt_depth(scene: SurfelScene, K: np.ndarray, pose: np.ndarray,
+                    size: tuple[int, int], crop=None, return_details: bool = False,
+                    threads: int = 1):
+    """Filtered GT z-depth (H, W) float32 (0 = invalid) for one camera (world-to-camera pose).
+    With return_details, also a dict of the boolean masks each filter removed."""
+    from toolkit.raycast import camera_rays
+
+    p = scene.params
+    h, w = size
+    origin, dirs = camera_rays(K, pose, size)
+    t, surfel = scene.cast(origin, dirs, threads=threads)
+    hit = surfel >= 0
+    hi = np.flatnonzero(hit)
+    sid = surfel[hi]
+    # camera-frame normal and ray direction (z = 1) of the hit pixels only
+    n_cam = np.zeros((h * w, 3), np.float32)
+    n_cam[hi] = scene.normals[sid] @ pose[:3, :3].T.astype(np.float32)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    dx = ((hi % w) - cx).astype(np.float32) / np.float32(fx)
+    dy = ((hi // w) - cy).astype(np.float32) / np.float32(fy)
+    b = np.zeros(h * w, np.float32)                        # n · d
+    b[hi] = n_cam[hi, 0] * dx + n_cam[hi, 1] * dy + n_cam[hi, 2]
+    depth = np.zeros(h * w, np.float32)
+    depth[hi] = t[hi]
+
+    grazing = np.zeros(h * w, bool)
+    grazing[hi] = np.abs(b[hi]) < math.cos(math.radians(p.max_incidence_deg)) * np.sqrt(
+        dx * dx + dy * dy + 1)
+    outside = np.zeros(h * w, bool)
+    if crop is not None and len(hi):
+        outside[hi] = ~crop.contains(origin + t[hi, None] * dirs[hi])
+
+    f = float(np.sqrt(fx * fy))
+    radius_px = np.zeros(h * w, np.float32)
+    radius_px[hi] = scene.radii[sid] * f / t[hi]
+    edge = _discontinuities(depth.reshape(h, w), b.reshape(h, w), n_cam.reshape(h, w, 3),
+                            radius_px.reshape(h, w), K, p.edge_window_px, p.edge_far_px,
+                            p.edge_rel)
+    valid = hit & ~grazing & ~outside & ~edge.ravel()
+    out = np.where(valid, depth, 0).astype(np.float32).reshape(h, w)
+    if return_details:
+        return out, {"hit": hit.reshape(h, w), "grazing": grazing.reshape(h, w),
+                     "outside_crop": outside.reshape(h, w), "edge": edge & hit.reshape(h, w)}
+    return out
+
+
+# the near side of a discontinuity is flagged where its depth is within this factor of the
+# seed pixel's depth: the band of the same (nearer) surface, not the far surface beside it
+_NEAR_BAND = 1.05
+
+
+def _discontinuities(depth, b, n_cam, radius_px, K, max_window, far_window, rel):
+    """Pixels near a depth discontinuity (see the module docstring).
+
+    Seeds are adjacent pixel pairs (right and down neighbours) that neither surfel plane
+    explains, or where one ray misses; the nearer pixel of a pair is a near seed, the farther
+    one a far seed. Near seeds flag the pixels of their own surface within their window w_p;
+    far seeds flag pixels of their surface within `far_window` - 1 (so 1 = the seed alone)."""
+    import cv2
+
+    h, w = depth.shape
+    hit = depth > 0
+    a = depth * b                          # n · X in the camera frame (X = t · d)
+    nx, ny = n_cam[..., 0] / np.float32(K[0, 0]), n_cam[..., 1] / np.float32(K[1, 1])
+    near = np.zeros((h, w), bool)
+    far = np.zeros((h, w), bool)
+    for dy, dx in ((0, 1), (1, 0)):
+        P = (slice(0, h - dy), slice(0, w - dx))
+        Q = (slice(dy, h), slice(dx, w))
+        tp, tq = depth[P], depth[Q]
+        hp, hq = hit[P], hit[Q]
+        off_p = np.abs(tq * (b[P] + nx[P] * dx + ny[P] * dy) - a[P]) > rel * tp
+        off_q = np.abs(tp * (b[Q] - nx[Q] * dx - ny[Q] * dy) - a[Q]) > rel * tq
+        disc = (off_p & off_q) | (hp != hq)
+        p_near = hp & (~hq | (tp < tq))
+        q_near = hq & (~hp | (tq < tp))
+        near[P] |= disc & p_near
+        near[Q] |= disc & q_near
+        far[P] |= disc & hp & ~p_near
+        far[Q] |= disc & hq & ~q_near
+    flag = near | far
+    win = np.minimum(max_window, np.ceil(radius_px) + 1).astype(np.int16)
+    inf = np.float32(np.inf)
+    for r in range(1, max_window + 1):
+        seeds = near & (win == r)
+        if r > 1 and seeds.any():
+            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r - 1, 2 * r - 1))
+            m = cv2.erode(np.where(seeds, depth, inf), k)          # nearest seed depth
+            with np.errstate(over="ignore"):
+                flag |= hit & (depth <= _NEAR_BAND * m) & (m < inf)
+    if far_window > 1 and far.any():
+        r = far_window
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r - 1, 2 * r - 1))
+        m = cv2.dilate(np.where(far, depth, np.float32(0)), k)
+        flag |= hit & (depth >= m / _NEAR_BAND) & (m > 0)
+    return flag
