@@ -35,7 +35,7 @@ def synth(tmp_path_factory):
 def _build(root: Path, *extra: str, scenes=("Synth",)) -> int:
     return main(["build", "tnt", "--raw", str(root / "raw"), "--out", str(root / "packs"),
                  "--scenes", *scenes, "--keyview-stride", "3", "--tau", "0.01",
-                 "--camera-model", "SIMPLE_PINHOLE", "--jobs", "2", *extra])
+                 "--camera-model", "SIMPLE_PINHOLE", "--jobs", "1", *extra])  # 1 thread: COLMAP mapping is deterministic
 
 
 @pytest.fixture(scope="module")

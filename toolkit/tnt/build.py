@@ -208,6 +208,9 @@ def align_scene(scene: str, inp: dict, rec, cloud, crop, args, work: Path, log) 
             + ("accepted" if accepted else "rejected, keeping the camera-centre alignment"))
         if accepted:
             S = S_icp
+    # Open3D's multithreaded ICP sums in a varying order (differences ~1e-15); rounding far
+    # below any physical precision makes the same inputs give the same pack digest.
+    S = np.round(S, 10)
     after = np.linalg.norm(align.transform_points(S, ours) - theirs, axis=1)
     out = dict(similarity=S.tolist(), scale=align.similarity_scale(S),
                centre_inliers=int(res.inliers.sum()), centre_rms=res.rms,
