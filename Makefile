@@ -35,12 +35,20 @@ $(STAMP): pyproject.toml
 test: $(STAMP)
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
+# The demo: a real posed RGB-D pack (embedded HoloLens frames) and a rendered StaticThings3D pack,
+# each inspected, verified and pictured; the baseline network's conformance check; then the
+# classical plane-sweep model evaluated on both with the benchmark protocol.
 demo: $(STAMP)
 	$(PY) -m toolkit build rgbd --raw toolkit/rgbd/demo_data --name hololens --offsets -4,-2,2,4 --keyframe-step 2 --out $(DEMO_OUT)/packs
-	$(PY) -m toolkit inspect $(DEMO_OUT)/packs/hololens.test.h5
+	$(PY) -m toolkit build staticthings --split test --sequences 2 --size 270x480 --out $(DEMO_OUT)/packs
+	$(PY) -m toolkit inspect $(DEMO_OUT)/packs/staticthings.test.h5
 	$(PY) -m toolkit verify $(DEMO_OUT)/packs/hololens.test.h5
+	$(PY) -m toolkit verify $(DEMO_OUT)/packs/staticthings.test.h5
 	$(PY) -m toolkit show $(DEMO_OUT)/packs/hololens.test.h5 --sample 0 --out $(DEMO_OUT)/hololens_sample0.png
-	@echo "demo finished: see $(DEMO_OUT)/"
+	$(PY) -m toolkit show $(DEMO_OUT)/packs/staticthings.test.h5 --sample 0 --out $(DEMO_OUT)/staticthings_sample0.png
+	$(PY) -m baseline conformance
+	$(PY) -m eval run $(DEMO_OUT)/packs --model planesweep --views nearest --max-source-views 4 --burn-in 0 --out $(DEMO_OUT)/eval_planesweep
+	@echo "demo finished: pictures in $(DEMO_OUT)/, evaluation report in $(DEMO_OUT)/eval_planesweep/summary.md"
 
 clean:
 	rm -rf $(DEMO_OUT) .pytest_cache
