@@ -10,7 +10,7 @@ import argparse
 import json
 import sys
 
-from toolkit.errors import UserError
+from toolkit.errors import UserError, run_cli
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -139,13 +139,9 @@ def main(argv=None) -> int:
     for p in (t, c):
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     args = ap.parse_args(argv)
-    try:
-        return {"train": cmd_train, "conformance": cmd_conformance}[args.command](args)
-    except UserError as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    command = {"train": cmd_train, "conformance": cmd_conformance}[args.command]
+    return run_cli(lambda: command(args), debug=args.debug,
+                   interrupted_hint="the last checkpoint is kept; rerun with --resume to continue")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from toolkit.errors import UserError
+from toolkit.errors import UserError, run_cli
 
 EPILOG = textwrap.dedent("""\
     examples:
@@ -169,15 +169,5 @@ def cmd_report(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args._run(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted: finished predictions are cached under --out; run the same command to resume",
-              file=sys.stderr)
-        return 130
-    except Exception as e:  # noqa: BLE001 - every error reaches the user as one clear line
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        print("(run with --debug for the traceback)", file=sys.stderr)
-        return 1
+    return run_cli(lambda: args._run(args), debug=args.debug,
+                   interrupted_hint="finished predictions are cached under --out; run the same command to resume")

@@ -10,6 +10,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
+import torch
 
 from toolkit.pack import PackWriter
 from toolkit.raycast import MeshScene, camera_rays
@@ -118,3 +120,13 @@ def make_pack(path: str | Path, num_samples: int, seed: int, split: str = "train
                     key_depth = depth
             w.add_sample(f"sample{s:03d}", ids, 0, key_depth)
     return path
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread():
+    """Autouse in the modules that import it: one torch thread (restored afterwards) avoids
+    OpenMP stalls when the CPU is shared."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -12,21 +12,12 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline_helpers import render  # noqa: E402
+from _baseline_helpers import one_torch_thread, render  # noqa: E402
 
 from baseline.correlation import (SweepGeometry, planesweep_correlation,  # noqa: E402
                                   sweep_invdepths)
 from baseline.eval_model import relative_intrinsics  # noqa: E402
 from toolkit.raycast import MeshScene  # noqa: E402
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # the CPU is shared: one torch thread avoids OpenMP stalls under load (restored afterwards)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def _rot(ax, ay, az):

@@ -11,14 +11,7 @@ from baseline.eval_model import WEIGHTS_ENV, create, relative_intrinsics
 from baseline.network import RobustMVDNet
 from toolkit.errors import UserError
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # the CPU is shared: one torch thread avoids OpenMP stalls under load (restored afterwards)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+from _baseline_helpers import one_torch_thread  # noqa: F401 (autouse fixture)
 
 
 @pytest.fixture(scope="module")

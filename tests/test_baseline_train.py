@@ -11,19 +11,10 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _baseline_helpers import make_pack  # noqa: E402
+from _baseline_helpers import one_torch_thread, make_pack  # noqa: E402
 
 from baseline.train import TrainConfig, TrainingSamples, train, validate  # noqa: E402
 from baseline.network import RobustMVDNet  # noqa: E402
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # the CPU is shared: one torch thread avoids OpenMP stalls under load (restored afterwards)
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 STEPS = 24

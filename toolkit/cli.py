@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import sys
+
+from toolkit.errors import run_cli
 
 BUILDERS = {
     "rgbd": "toolkit.rgbd.build",
@@ -68,19 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args._run(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted: finished work units are kept; run the same command to resume",
-              file=sys.stderr)
-        return 130
-    except Exception as e:  # noqa: BLE001 - every error reaches the user as one clear line
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        print("(run with --debug for the traceback)", file=sys.stderr)
-        return 1
-
+    return run_cli(lambda: args._run(args), debug=args.debug,
+                   interrupted_hint="finished work units are kept; run the same command to resume")
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -1,5 +1,25 @@
-"""Errors meant for the user: the CLI prints their message (no traceback unless --debug)."""
+"""Errors meant for the user, and the one place that turns them into a CLI exit code."""
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
 
 
 class UserError(Exception):
     """Bad input: the message names the file, the field and what was expected."""
+
+
+def run_cli(command: Callable[[], int | None], *, debug: bool, interrupted_hint: str) -> int:
+    """Run a command-line action: errors become one line on stderr and exit code 1 (the
+    traceback only with --debug); Ctrl-C exits 130 with a hint on how to resume."""
+    try:
+        return int(command() or 0)
+    except KeyboardInterrupt:
+        print(f"interrupted: {interrupted_hint}", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - every error reaches the user as one clear line
+        if debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        print("(run with --debug for the traceback)", file=sys.stderr)
+        return 1

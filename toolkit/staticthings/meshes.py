@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import UserError
+from toolkit.staticthings.files import list_input_files
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
 
@@ -184,15 +185,9 @@ def normalise(shape: Shape) -> Shape:
 
 
 def list_mesh_files(folder: str | Path) -> list[Path]:
-    """Mesh files under `folder` (recursively; ShapeNet's <synset>/<model>/models/*.obj
-    layout works), sorted; UserError if there are none."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise UserError(f"--meshes {folder}: not a folder")
-    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
-    if not files:
-        raise UserError(f"--meshes {folder}: no mesh files ({', '.join(MESH_SUFFIXES)}) in it")
-    return files
+    """Mesh files under `folder` (recursively; ShapeNet's <synset>/<model>/models/*.obj layout
+    works), sorted; UserError if there are none."""
+    return list_input_files(folder, MESH_SUFFIXES, "--meshes", "mesh files")
 
 
 def box_projection_uv(vertices: np.ndarray, faces: np.ndarray, tiles: float = 2.0) -> np.ndarray:

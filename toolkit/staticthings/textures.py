@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from toolkit.errors import UserError
+from toolkit.staticthings.files import list_input_files
 
 TEXTURE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
@@ -152,13 +153,7 @@ def procedural_texture(rng: np.random.Generator, size: int = 512,
 
 def list_texture_files(folder: str | Path) -> list[Path]:
     """Image files under `folder` (recursively), sorted; UserError if there are none."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise UserError(f"--textures {folder}: not a folder")
-    files = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in TEXTURE_SUFFIXES)
-    if not files:
-        raise UserError(f"--textures {folder}: no image files ({', '.join(TEXTURE_SUFFIXES)}) in it")
-    return files
+    return list_input_files(folder, TEXTURE_SUFFIXES, "--textures", "image files")
 
 
 def load_texture(path: str | Path, max_side: int) -> np.ndarray:
