@@ -189,7 +189,8 @@ def main() -> None:
                                      and v["read_ratio_pack_over_loose"] <= 1.2
                                      for k, v in out.items() if k != "targets")}
         out["cpu_count"] = os.cpu_count()
-        out["note"] = "shared machine: other jobs were running; ratios are measured interleaved"
+        out["note"] = ("pack and loose reads alternate sample by sample, so background load "
+                       "affects both alike; compare ratios, not absolute times, across machines")
         out["wall_s"] = round(time.perf_counter() - t0, 1)
         print(json.dumps(out, indent=1))
     finally:

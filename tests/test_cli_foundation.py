@@ -117,3 +117,33 @@ def test_errors_are_one_line(tmp_path):
     assert "Traceback" not in r.stderr
     r = run_cli("build", "rgbd", "--raw", tmp_path, "--out", tmp_path / "o")
     assert r.returncode == 1 and "no image folder" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_verify_folder_and_missing_sample_messages(demo_pack, tmp_path, capsys):
+    from toolkit.cli import main
+
+    assert main(["verify", str(demo_pack.parent)]) == 0          # a folder: its *.h5 packs
+    assert capsys.readouterr().out.startswith(f"OK   {demo_pack}")
+    (tmp_path / "empty").mkdir()
+    assert main(["verify", str(tmp_path / "empty")]) == 1        # nothing verified is a failure
+    assert "folder has no *.h5 pack files" in capsys.readouterr().err
+    assert main(["show", str(demo_pack), "--sample", "nope", "--out", str(tmp_path / "f.png")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {demo_pack}: no sample named 'nope'\n")   # not a quoted repr
+
+
+def test_command_line_imports_no_heavy_dependencies():
+    """Every builder registers its options, but `toolkit inspect` must not pay for pycolmap,
+    open3d, Embree or torch: builders import those inside run()."""
+    import subprocess
+    import sys
+
+    from _foundation_helpers import ROOT
+
+    code = ("import sys, toolkit.cli as c; c.build_parser(); heavy = {'torch', 'pycolmap', "
+            "'open3d', 'pyvista', 'trimesh', 'embreex', 'matplotlib', 'dask'}; "
+            "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

@@ -3,7 +3,7 @@ import pickle
 
 import pytest
 
-from toolkit.executor import map_units
+from toolkit.executor import drop_cached, map_units
 
 
 def square_and_log(unit):
@@ -46,13 +46,28 @@ def test_corrupt_cache_entry_is_recomputed(tmp_path):
 
 def test_dask_backend_matches_in_process(tmp_path):
     distributed = pytest.importorskip("distributed")
-    units = [(i, tmp_path / "log.txt") for i in range(5)]
+    units = [(i, tmp_path / "log.txt") for i in range(12)]
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
                                   dashboard_address=None) as cluster:
-        result = list(map_units(square_and_log, units, scheduler=cluster.scheduler_address))
-    assert result == [i * i for i in range(5)]
+        # 12 units through a window of 4 (twice the cluster's 2 threads): submitted in batches
+        result = list(map_units(square_and_log, units, scheduler=cluster.scheduler_address,
+                                max_in_flight=2))
+    assert result == [i * i for i in range(12)]
+    assert sorted(int(x) for x in (tmp_path / "log.txt").read_text().split()) == list(range(12))
 
 
 def test_mismatched_keys_are_rejected():
     with pytest.raises(ValueError):
         list(map_units(square_and_log, [(1, "x")], keys=["a", "b"]))
+
+
+def test_drop_cached_removes_entries_and_empty_folders(tmp_path):
+    log = tmp_path / "log.txt"
+    cache = tmp_path / ".work" / "name"
+    keys = ["frame 1", "frame/2"]   # characters a cache file name cannot hold as they are
+    assert list(map_units(square_and_log, [(1, log), (2, log)], keys=keys, cache_dir=cache)) == [1, 4]
+    (cache.parent / "other").mkdir()
+    drop_cached(cache, keys[:1], remove_empty_parent=True)
+    assert len(list(cache.glob("*.pkl"))) == 1          # only the named unit's entry went
+    drop_cached(cache, keys, remove_empty_parent=True)
+    assert not cache.exists() and (cache.parent / "other").is_dir()   # a non-empty parent stays

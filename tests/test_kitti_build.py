@@ -49,6 +49,7 @@ def built(tree, tmp_path_factory):
                        cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "4 of 93 samples, 74 views" in r.stdout
+    assert not (out / ".work").exists()   # the work-unit cache is dropped after success
     return out / "kitti.robustmvd.h5"
 
 

@@ -308,3 +308,14 @@ def test_digest_ignores_file_layout(pack_and_truth, tmp_path):
         subprocess.run(["h5repack", str(path), str(copy)], check=True)
     with h5py.File(copy, "r") as f:
         assert compute_content_digest(f) == truth["digest"]
+
+
+def test_reader_imports_no_heavy_dependencies():
+    """eval/ and baseline/ read packs without loading the builders' or training's libraries."""
+    code = ("import sys, toolkit.pack; heavy = {'torch', 'pycolmap', 'open3d', 'pyvista', "
+            "'trimesh', 'embreex', 'matplotlib', 'dask', 'scipy'}; "
+            "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"

@@ -14,6 +14,15 @@ from toolkit.cli import main
 from toolkit.splits.regen_common import compare
 
 COUNTS = {"kitti": 93, "scannet": 200, "eth3d": 104, "dtu": 110, "tnt": 69}
+# The splits' identities (packs store them as split_digest): pinned here, so that changing a
+# frozen file and re-recording index.json together still fails.
+DIGESTS = {
+    "kitti": "a24f290048cca4b31e8dfecbc1f10b12bce90afc4cf2b2a53b94253effc3a28a",
+    "scannet": "32f787c02b263a900bfe0746da7fed8c05f59e9d4d32e2d3e3197beae55e052f",
+    "eth3d": "5e0007e0b8aff8ec2af2919415c014901fa8efe22a537d3af022ce5ee249cb74",
+    "dtu": "6be4c7c4ae2b087c03631a260d7f0c34415026f87e3b47e60ab24f2abc8e7eda",
+    "tnt": "36da87609546d27fce2318b77ef86c1b737b6e8a9aa1a0c1d2c6524601df42f2",
+}
 VIEWS = {"kitti": (21, 10), "scannet": (8, 3), "eth3d": (11, 0), "dtu": (11, 0), "tnt": (11, 0)}
 REFERENCE_FILES = {"kitti": "kitti.json", "scannet": "scannet.json", "eth3d": "eth3d.json",
                    "dtu": "dtu.json", "tnt": "tanks_and_temples.json"}
@@ -25,6 +34,7 @@ def test_counts_digests_and_shape(name):
     assert len(data["samples"]) == data["num_samples"] == COUNTS[name]
     # the recorded digest is the file's SHA-256 (load() refuses a modified file)
     assert splits.digest(name) == hashlib.sha256(splits.path(name).read_bytes()).hexdigest()
+    assert splits.digest(name) == DIGESTS[name]
     n_views, kv = VIEWS[name]
     names = [s["name"] for s in data["samples"]]
     dupes = sorted({n for n in names if names.count(n) > 1})

@@ -1,7 +1,9 @@
 """`toolkit` command line: build packs, inspect, verify and show them, list the frozen splits.
 
 Each builder lives in its own module `toolkit/<name>/build.py` exposing DESCRIPTION,
-add_arguments(parser) and run(args) -> exit code; it is imported only when used or for --help.
+add_arguments(parser) and run(args) -> exit code. The modules are imported to register their
+options, so they import only light modules at the top; heavy dependencies (pycolmap, open3d,
+Embree, ...) are imported inside run().
 """
 from __future__ import annotations
 

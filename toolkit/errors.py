@@ -20,6 +20,8 @@ def run_cli(command: Callable[[], int | None], *, debug: bool, interrupted_hint:
     except Exception as e:  # noqa: BLE001 - every error reaches the user as one clear line
         if debug:
             raise
-        print(f"error: {e}", file=sys.stderr)
+        # str(KeyError) is the repr of its message (quoted); print the message itself
+        msg = e.args[0] if isinstance(e, KeyError) and len(e.args) == 1 else e
+        print(f"error: {msg}", file=sys.stderr)
         print("(run with --debug for the traceback)", file=sys.stderr)
         return 1

@@ -42,7 +42,8 @@ def map_units(fn: Callable[[Any], Any], units: Sequence[Any], *, keys: Sequence[
               desc: str = "units", max_in_flight: int | None = None) -> Iterator[Any]:
     """Yield fn(unit) for every unit, in order. `fn` must be a picklable top-level function.
 
-    At most `max_in_flight` (default 2·jobs) results are held in memory at once."""
+    At most `max_in_flight` units are submitted ahead of the one being collected (default
+    2·jobs; on a Dask cluster at least twice its thread count), so memory stays bounded."""
     units = list(units)
     keys = list(keys) if keys is not None else [str(i) for i in range(len(units))]
     if len(keys) != len(units):
@@ -69,7 +70,7 @@ def map_units(fn: Callable[[Any], Any], units: Sequence[Any], *, keys: Sequence[
 
     try:
         if scheduler:
-            results = _run_dask(fn, units, todo, scheduler)
+            results = _run_dask(fn, units, todo, scheduler, max_in_flight or 2 * jobs)
         elif jobs > 1 and len(todo) > 1:
             results = _run_pool(fn, units, todo, jobs, max_in_flight or 2 * jobs)
         else:
@@ -88,22 +89,42 @@ def map_units(fn: Callable[[Any], Any], units: Sequence[Any], *, keys: Sequence[
         bar.close()
 
 
+def drop_cached(cache_dir: str | Path, keys: Sequence[str], *, remove_empty_parent: bool = False
+                ) -> None:
+    """After a successful build: delete these units' cache entries, then the cache folder (and
+    its parent, with remove_empty_parent) if nothing else is left in it."""
+    cache = Path(cache_dir)
+    for k in keys:
+        _cache_path(cache, k).unlink(missing_ok=True)
+    for d in (cache, cache.parent) if remove_empty_parent else (cache,):
+        try:
+            d.rmdir()   # only when empty
+        except OSError:
+            break
+
+
+def _windowed(submit, units, todo, window) -> Iterator[tuple[int, Any]]:
+    """Submit units in order, at most `window` ahead of the one being collected (bounded
+    memory), and yield (index, result) in submission order."""
+    futures: dict[int, Any] = {}
+    next_submit = 0
+    for i in todo:
+        while next_submit < len(todo) and len(futures) < window:
+            j = todo[next_submit]
+            futures[j] = submit(units[j])
+            next_submit += 1
+        yield i, futures.pop(i).result()
+
+
 def _run_pool(fn, units, todo, jobs, window) -> Iterator[tuple[int, Any]]:
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures: dict[int, Any] = {}
-        next_submit = 0
-        for i in todo:
-            while next_submit < len(todo) and len(futures) < window:
-                j = todo[next_submit]
-                futures[j] = pool.submit(fn, units[j])
-                next_submit += 1
-            yield i, futures.pop(i).result()
+        yield from _windowed(lambda u: pool.submit(fn, u), units, todo, window)
 
 
-def _run_dask(fn, units, todo, scheduler) -> Iterator[tuple[int, Any]]:
+def _run_dask(fn, units, todo, scheduler, window) -> Iterator[tuple[int, Any]]:
     from dask.distributed import Client
 
     with Client(scheduler) as client:
-        futures = {i: client.submit(fn, units[i], pure=False) for i in todo}
-        for i in todo:
-            yield i, futures.pop(i).result()
+        # the window is at least the cluster's thread count, so that every worker stays busy
+        window = max(window, sum(client.nthreads().values()) * 2)
+        yield from _windowed(lambda u: client.submit(fn, u, pure=False), units, todo, window)

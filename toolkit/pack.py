@@ -65,6 +65,11 @@ def _pad(i: int) -> str:
     return f"{i:07d}"
 
 
+def _strs(values) -> list[str]:
+    """An HDF5 string dataset's values as Python strings (h5py returns bytes)."""
+    return [x.decode() if isinstance(x, bytes) else x for x in values]
+
+
 def decode_image(data: np.ndarray, image_format: str) -> np.ndarray:
     """Stored image -> H×W×3 uint8 RGB."""
     if image_format == "raw":
@@ -311,14 +316,14 @@ def compute_content_digest(f: h5py.File) -> str:
         put(f"attr:{key}", val.tolist() if isinstance(val, (np.ndarray, np.generic)) else val)
     v = f["views"]
     for name in ("ids", "source_ids", "image_format"):
-        put(f"views/{name}", [s.decode() if isinstance(s, bytes) else s for s in v[name][()]])
+        put(f"views/{name}", _strs(v[name][()]))
     for name in ("K", "pose", "size"):
         put(f"views/{name}", v[name][()])
     for group in ("images", "depth"):
         for key in sorted(v[group]):
             put(f"views/{group}/{key}", v[group][key][()])
     s = f["samples"]
-    put("samples/names", [x.decode() if isinstance(x, bytes) else x for x in s["names"][()]])
+    put("samples/names", _strs(s["names"][()]))
     for key in sorted(k for k in s if k != "names"):
         g = s[key]
         put(f"samples/{key}/attrs", {k: (g.attrs[k].tolist() if hasattr(g.attrs[k], "tolist")
@@ -363,13 +368,12 @@ class Pack:
 
     def _read_tables(self, f: h5py.File) -> None:
         self.attrs = self._check_schema(f)
-        self.names: list[str] = [n.decode() if isinstance(n, bytes) else n
-                                 for n in f["samples/names"][()]]
+        self.names: list[str] = _strs(f["samples/names"][()])
         self._name_to_index = {n: i for i, n in enumerate(self.names)}
         v = f["views"]
-        self.view_ids = [x.decode() if isinstance(x, bytes) else x for x in v["ids"][()]]
-        self.view_source_ids = [x.decode() if isinstance(x, bytes) else x for x in v["source_ids"][()]]
-        self.view_formats = [x.decode() if isinstance(x, bytes) else x for x in v["image_format"][()]]
+        self.view_ids = _strs(v["ids"][()])
+        self.view_source_ids = _strs(v["source_ids"][()])
+        self.view_formats = _strs(v["image_format"][()])
         self.view_K = v["K"][()]
         self.view_pose = v["pose"][()]
         self.view_size = v["size"][()]
@@ -426,8 +430,7 @@ class Pack:
         if nv != attrs["num_views"] or ns != attrs["num_samples"]:
             raise PackError(f"{self.path}: counts disagree: num_views={attrs['num_views']} vs {nv} "
                             f"stored, num_samples={attrs['num_samples']} vs {ns} stored")
-        for fmt in f["views/image_format"][()]:
-            fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+        for fmt in _strs(f["views/image_format"][()]):
             if fmt not in IMAGE_FORMATS:
                 raise PackError(f"{self.path}: /views/image_format has {fmt!r}, expected one of {IMAGE_FORMATS}")
         expected = {"ids": (nv,), "source_ids": (nv,), "image_format": (nv,), "K": (nv, 3, 3),

@@ -132,9 +132,9 @@ def draw(pack_path: str | Path, sample_key: int | str, out: str | Path, *,
     kv = s["keyview_idx"]
     sources = [i for i in range(len(s["images"])) if i != kv]
     ncols = max(3, min(len(sources), 6))
-    nrows = 1 + int(np.ceil(len(sources) / ncols)) if sources else 1
-    fig = plt.figure(figsize=(4.2 * ncols, 3.4 * nrows + 3.0))
-    gs = fig.add_gridspec(nrows + 1, ncols, height_ratios=[2.2] + [1] * nrows)
+    source_rows = int(np.ceil(len(sources) / ncols))
+    fig = plt.figure(figsize=(4.2 * ncols, 2.6 * (2.2 + source_rows) + 0.6))
+    gs = fig.add_gridspec(1 + source_rows, ncols, height_ratios=[2.2] + [1] * source_rows)
     top = gs[0, :].subgridspec(1, 3, width_ratios=[1, 1.15, 1.3])
 
     ax = fig.add_subplot(top[0])

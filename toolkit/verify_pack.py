@@ -106,11 +106,18 @@ def _depth_problems(depth, size, where: str) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from toolkit.pack import PackError
+    from toolkit.errors import UserError
+    from toolkit.pack import Pack, PackError
 
     paths: list[Path] = []
     for p in map(Path, args.packs):
-        paths.extend(sorted(p.glob("*.h5")) if p.is_dir() else [p])
+        if p.is_dir():
+            found = sorted(p.glob("*.h5"))
+            if not found:
+                raise UserError(f"{p}: folder has no *.h5 pack files to verify")
+            paths.extend(found)
+        else:
+            paths.append(p)
     failed = 0
     for p in paths:
         try:
@@ -125,8 +132,6 @@ def run(args: argparse.Namespace) -> int:
             if len(problems) > args.max_problems:
                 print(f"  ... and {len(problems) - args.max_problems} more", file=sys.stderr)
         else:
-            from toolkit.pack import Pack
-
             with Pack(p) as pack:
                 print(f"OK   {p}: {len(pack)} samples, {len(pack.view_ids)} views, "
                       f"digest {pack.content_digest}")

@@ -195,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from toolkit import splits as frozen
-    from toolkit.executor import map_units
+    from toolkit.executor import drop_cached, map_units
     from toolkit.kitti import layout as L
     from toolkit.kitti import split as S
     from toolkit.kitti.depth_png import decode_depth_png
@@ -275,6 +275,8 @@ def run(args: argparse.Namespace) -> int:
             }
             writer.add_sample(s.name, view_ids, s.keyview_idx,
                               decode_depth_png(res["png"], res["name"]), extras=extras)
+    # the samples are in the pack now: drop their cached work units
+    drop_cached(work, keys, remove_empty_parent=not args.work_dir)
     n_views = len({f"{s.drive}/{f}" for s in samples for f in s.frames})
     print(f"wrote {out}: {len(samples)} of {total} samples, {n_views} views"
           + (f" ({len(omitted)} omitted: missing inputs, listed in builder_params)" if omitted else "")

@@ -98,7 +98,7 @@ def _plan(frames, offsets: list[int], step: int):
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from toolkit.executor import map_units
+    from toolkit.executor import drop_cached, map_units
     from toolkit.pack import PackWriter, file_sha256
     from toolkit.rgbd.layout import scan
 
@@ -164,13 +164,8 @@ def run(args: argparse.Namespace) -> int:
                 k, idx, kv = todo.pop(0)
                 writer.add_sample(f"{args.name}-{seq.frames[k].stem}",
                                   [seq.frames[i].stem for i in idx], kv, pending.pop(k))
-    for key in keys:   # the frames are in the pack now; drop their cached copies
-        (work / f"{key}.pkl").unlink(missing_ok=True)
-    for d in (work, work.parent) if not args.work_dir else (work,):
-        try:
-            d.rmdir()   # only when empty
-        except OSError:
-            break
+    # the frames are in the pack now: drop their cached copies
+    drop_cached(work, keys, remove_empty_parent=not args.work_dir)
     print(f"wrote {out}: {len(samples)} samples, {len(frames)} views "
           f"({skipped} keyframe(s) skipped: views outside the {len(seq.frames)} frames or "
           f"without a valid pose); content digest {writer.content_digest}")
