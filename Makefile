@@ -41,6 +41,7 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m toolkit build rgbd --raw toolkit/rgbd/demo_data --name hololens --offsets -4,-2,2,4 --keyframe-step 2 --out $(DEMO_OUT)/packs
 	$(PY) -m toolkit build staticthings --split test --sequences 2 --size 270x480 --out $(DEMO_OUT)/packs
+	$(PY) -m toolkit inspect $(DEMO_OUT)/packs/hololens.test.h5
 	$(PY) -m toolkit inspect $(DEMO_OUT)/packs/staticthings.test.h5
 	$(PY) -m toolkit verify $(DEMO_OUT)/packs/hololens.test.h5
 	$(PY) -m toolkit verify $(DEMO_OUT)/packs/staticthings.test.h5
