@@ -8,8 +8,11 @@ Input preparation as the reference does it: each view resized to the keyview siz
 a multiple of 64, images/255 - 0.4, intrinsics relative to the image size. Our intrinsics put
 pixel centres at integer coordinates; the network's put pixel corners at 0 and W, so
 cx_rel = (cx + 0.5) / W (the same for every resize, which is why K is taken before resizing).
-Output at half the network's input size: depth = 1/invdepth and uncertainty = exp(log b)/invdepth;
-where the network predicts inverse depth 0, depth is 0 (invalid, not scored).
+Output at half the network's input size, as the reference's output adapter: depth =
+1/(invdepth + 1e-9) and uncertainty = exp(log b)/(invdepth + 1e-9). Where the ReLU gives inverse
+depth 0 that is a depth of 1e9 m, which the harness clips to 100 m (and ranks as most uncertain),
+exactly as the reference's evaluation does; the model is dense, so a 0 there would be scored as
+0.1 m instead.
 """
 from __future__ import annotations
 
@@ -105,12 +108,15 @@ class BaselineModel:
         return predictions_from_invdepth(inv, log_b)
 
 
+INVDEPTH_EPS = 1e-9      # the reference's 1/(invdepth + 1e-9)
+
+
 def predictions_from_invdepth(inv: np.ndarray, log_b: np.ndarray) -> dict:
-    valid = inv > 0
-    safe = np.where(valid, inv, 1.0)
-    depth = np.where(valid, 1.0 / safe, 0.0).astype(np.float32)
-    unc = np.where(valid, np.exp(log_b) / safe, 0.0).astype(np.float32)
-    return {"depth": depth, "depth_uncertainty": unc}
+    denom = inv.astype(np.float64) + INVDEPTH_EPS
+    with np.errstate(over="ignore"):
+        # an uncertainty beyond float32 becomes inf; the harness then drops it with a note
+        unc = (np.exp(log_b.astype(np.float64)) / denom).astype(np.float32)
+    return {"depth": (1.0 / denom).astype(np.float32), "depth_uncertainty": unc}
 
 
 def _flag(value) -> bool:

@@ -171,10 +171,17 @@ class OracleModel:
         return out
 
 
+def _no_weights(model: str, weights) -> None:
+    # a checkpoint given to a model that has none is a mistake; --random-weights is harmless
+    if weights is not None:
+        raise UserError(f"{model} is a test model with no weights; drop --weights")
+
+
 def create_oracle(noise=0.0, scale=1.0, uncertainty="error", seed=0, weights=None,
                   random_weights=False):
     """`--model oracle [--model-arg noise=0.05 --model-arg scale=2 --model-arg uncertainty=noisy]`.
-    Has no weights: --weights/--random-weights are accepted and ignored."""
+    Has no weights: --weights is refused, --random-weights ignored."""
+    _no_weights("oracle", weights)
     return OracleModel(noise=_float(noise, "oracle noise"), scale=_float(scale, "oracle scale"),
                        uncertainty=str(uncertainty), seed=int(_float(seed, "oracle seed")))
 
@@ -203,5 +210,6 @@ class ConstantModel:
 
 
 def create_constant(value="10", weights=None, random_weights=False):
-    """`--model constant [--model-arg value=5 | value=range]`; no weights (ignored)."""
+    """`--model constant [--model-arg value=5 | value=range]`; no weights (--weights is refused)."""
+    _no_weights("constant", weights)
     return ConstantModel(value if value == "range" else _float(value, "constant value"))

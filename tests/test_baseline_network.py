@@ -80,7 +80,8 @@ def test_eval_model_refuses_without_weights(monkeypatch, tmp_path):
 def test_eval_model_env_weights_and_outputs(monkeypatch, tmp_path, formula_weights):
     """Weights from the environment variable; the eval model's input preparation (uint8 images,
     pixel-centre intrinsics) equals the reference's on the conformance inputs, and its outputs
-    are depth = 1/invdepth, uncertainty = exp(log b)/invdepth, 0 where invdepth is 0."""
+    are the reference's depth = 1/(invdepth + 1e-9), uncertainty = exp(log b)/(invdepth + 1e-9),
+    so the ReLU's invdepth 0 is 1e9 m (clipped to 100 m by the harness) and most uncertain."""
     io = dict(np.load(conformance.DATA_DIR / conformance.REFERENCE_IO))
     io["images"] = io["images"].round()                  # the harness hands models uint8 images
     path = tmp_path / "w.pt"
@@ -100,9 +101,11 @@ def test_eval_model_env_weights_and_outputs(monkeypatch, tmp_path, formula_weigh
     assert out["depth"].shape == (96, 128) and out["depth"].dtype == np.float32
     valid = inv > 0
     assert valid.mean() > 0.2 and (~valid).any()
-    assert np.all(out["depth"][~valid] == 0) and np.all(out["depth_uncertainty"][~valid] == 0)
-    np.testing.assert_allclose(out["depth"][valid], 1 / inv[valid], rtol=1e-5)
-    np.testing.assert_allclose(out["depth_uncertainty"][valid], np.exp(log_b[valid]) / inv[valid], rtol=1e-5)
+    np.testing.assert_allclose(out["depth"][~valid], 1e9, rtol=1e-6)
+    assert out["depth_uncertainty"][~valid].min() > out["depth_uncertainty"][valid].max()
+    denom = inv[valid].astype(np.float64) + 1e-9
+    np.testing.assert_allclose(out["depth"][valid], 1 / denom, rtol=1e-5)
+    np.testing.assert_allclose(out["depth_uncertainty"][valid], np.exp(log_b[valid]) / denom, rtol=1e-5)
 
 
 def test_eval_model_resizes_to_multiple_of_64():

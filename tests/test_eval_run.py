@@ -195,5 +195,7 @@ def test_registry_names_resolve_lazily():
     assert create_model("constant", {"value": "3"}).name == "constant(3.0)"
     with pytest.raises(UserError, match="input_size"):
         create_model("_eval_helpers:bad_model_factory")
+    with pytest.raises(UserError, match="no weights"):
+        create_model("oracle", {"weights": "robustmvd_600k.pt"})
 
 
