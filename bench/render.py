@@ -19,7 +19,7 @@ import numpy as np
 CPU_TIMES: dict = {}
 
 
-def best_time(fn, repeats: int, name: str = "") -> float:
+def median_time(fn, repeats: int, name: str = "") -> float:
     """Median wall time of fn(); also records the median CPU time of this process under
     `name` (for single-threaded work on a loaded machine, CPU time ≈ the unloaded wall time)."""
     fn()                                    # warm (BVH build, caches)
@@ -63,7 +63,7 @@ def main() -> None:
 
     # plain Embree casting (embreex), same rays, 1 thread and all cores
     for threads in sorted({1, cores}):
-        dt = best_time(lambda: compiled.embree.cast(origin, dirs, threads=threads), args.repeats,
+        dt = median_time(lambda: compiled.embree.cast(origin, dirs, threads=threads), args.repeats,
                        f"cast{threads}")
         out[f"embree_cast_rays_per_s_threads{threads}"] = round(n_rays / dt)
         out[f"embree_cast_frame_s_threads{threads}"] = round(dt, 4)
@@ -75,7 +75,7 @@ def main() -> None:
     rays = o3d.core.Tensor(np.hstack([np.broadcast_to(origin.astype(np.float32), dirs.shape),
                                       dirs]).astype(np.float32))
     for threads in sorted({1, cores}):
-        dt = best_time(lambda: o3d_scene.cast_rays(rays, nthreads=threads), args.repeats)
+        dt = median_time(lambda: o3d_scene.cast_rays(rays, nthreads=threads), args.repeats)
         out[f"open3d_cast_rays_per_s_threads{threads}"] = round(n_rays / dt)
     # both return the same hits
     ref = compiled.embree.cast(origin, dirs)
@@ -87,7 +87,7 @@ def main() -> None:
     # full renderer: cast + texture + shading (+ depth), supersampling 1 and 2
     for k in (1, 2):
         for threads in sorted({1, cores}):
-            dt = best_time(lambda: render_view(seq.scene, K, pose, (h, w), supersample=k,
+            dt = median_time(lambda: render_view(seq.scene, K, pose, (h, w), supersample=k,
                                                threads=threads),
                            max(2, args.repeats // (k * k)), f"render_ss{k}_{threads}")
             cast_dt = n_rays / out[f"embree_cast_rays_per_s_threads{threads}"]

@@ -9,7 +9,7 @@ The cloud is a laser-scan-like sample of the synthetic T&T scene of tests/_tnt_h
 (2 mm noise, 0.5 % floating outliers). Usage:
 
     python bench/tnt_gt.py                     # 2M and 5M points, extrapolated to 20M
-    python bench/tnt_gt.py --points 20000000   # measure 20M directly (about 8 GB peak)
+    python bench/tnt_gt.py --points 20000000   # measure 20M directly (4.5 GB peak measured)
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def child(num_points: int, views: int, threads: int) -> dict:
     rss_cloud = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     t0 = time.perf_counter()
     surf = SurfelScene(pts)
-    surf.mesh.cast(np.zeros(3), np.array([[0, 0, 1.0]]))   # Embree builds its BVH lazily
+    surf.mesh.commit()                      # Embree builds its BVH lazily: include it
     build = time.perf_counter() - t0
     del pts
     size = (1092, 1962)

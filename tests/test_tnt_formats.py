@@ -142,3 +142,25 @@ def test_unregistered_frozen_images_are_named():
         check_registered("Barn", [n for n in needed if n != "000061.jpg"], needed)
     with pytest.raises(UserError, match="registered only 2 images"):
         check_registered("Synth", ["000001.jpg", "000002.jpg"], None)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--scenes", "Unknown"], "no ICP voxel size τ known for this scene; pass --tau"),
+    (["--scenes", "Barn", "Barn"], "a scene is named twice"),
+    (["--keyview-stride", "0"], "--keyview-stride 0: must be >= 1"),
+    (["--tau", "0"], "--tau 0.0: must be > 0"),
+    (["--gt-knn", "2"], "--gt-knn 2: must be >= 3"),
+    (["--gt-max-incidence-deg", "95"], "--gt-max-incidence-deg 95.0: must be > 0 and <= 90"),
+    (["--scheduler", "tcp://x:8786"], "--scheduler: the tnt builder runs on one machine"),
+])
+def test_bad_options_fail_before_any_work(tmp_path, capsys, args, message):
+    """Out-of-range options are refused with one line naming the option before a scene is
+    read (a reconstruction can take hours)."""
+    from toolkit.cli import main
+
+    (tmp_path / "raw").mkdir()
+    rc = main(["build", "tnt", "--raw", str(tmp_path / "raw"), "--out", str(tmp_path / "out"),
+               *args])
+    err = capsys.readouterr().err
+    assert rc == 1 and err.startswith("error: ") and message in err.splitlines()[0], err
+    assert "FAILED" not in err and not (tmp_path / "out").exists()

@@ -56,6 +56,23 @@ class GtDepthParams:
     def to_dict(self) -> dict:
         return asdict(self)
 
+    def check(self, prefix: str = "--gt-") -> None:
+        """UserError naming the option (prefix + name with dashes) of a value out of range."""
+        limits = {"knn": (3, None), "isolation_ratio": (0, None), "max_spacing_ratio": (0, None),
+                  "offplane_ratio": (0, None), "surfel_scale": (0, None),
+                  "support_scale": (0, None), "recast_rounds": (0, None),
+                  "max_incidence_deg": (0, 90), "edge_window_px": (0, None),
+                  "edge_far_px": (0, None), "edge_rel": (0, None)}
+        for name, (lo, hi) in limits.items():
+            value = getattr(self, name)
+            # integers may equal the lower bound, real numbers must exceed it
+            ok = (value >= lo if isinstance(value, int) else value > lo) and \
+                (hi is None or value <= hi)
+            if not ok:
+                want = (f">= {lo}" if isinstance(value, int) else f"> {lo}") + \
+                    (f" and <= {hi}" if hi is not None else "")
+                raise UserError(f"{prefix}{name.replace('_', '-')} {value}: must be {want}")
+
 
 PARAM_HELP = {
     "knn": "neighbours for spacing, normal and the floating-point tests",
@@ -245,23 +262,28 @@ def render_gt_depth(scene: SurfelScene, K: np.ndarray, pose: np.ndarray,
     p = scene.params
     h, w = size
     origin, dirs = camera_rays(K, pose, size)
+    dirs = np.ascontiguousarray(dirs, np.float32)   # what Embree casts; converted once
     t, surfel = scene.cast(origin, dirs, threads=threads)
     hit = surfel >= 0
     hi = np.flatnonzero(hit)
     sid = surfel[hi]
-    # camera-frame normal and ray direction (z = 1) of the hit pixels only
+    # camera-frame normal and ray direction (z = 1) of the hit pixels only (einsum: numpy's
+    # matmul of an (N, 3) array by a 3×3 matrix is several times slower)
+    n_hit = np.einsum("ij,kj->ik", scene.normals[sid], pose[:3, :3].astype(np.float32))
     n_cam = np.zeros((h * w, 3), np.float32)
-    n_cam[hi] = scene.normals[sid] @ pose[:3, :3].T.astype(np.float32)
+    n_cam[hi] = n_hit
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    dx = ((hi % w) - cx).astype(np.float32) / np.float32(fx)
-    dy = ((hi // w) - cy).astype(np.float32) / np.float32(fy)
-    b = np.zeros(h * w, np.float32)                        # n · d
-    b[hi] = n_cam[hi, 0] * dx + n_cam[hi, 1] * dy + n_cam[hi, 2]
+    row, col = np.divmod(hi, w)
+    dx = (col - cx).astype(np.float32) / np.float32(fx)
+    dy = (row - cy).astype(np.float32) / np.float32(fy)
+    b_hit = n_hit[:, 0] * dx + n_hit[:, 1] * dy + n_hit[:, 2]   # n · d
+    b = np.zeros(h * w, np.float32)
+    b[hi] = b_hit
     depth = np.zeros(h * w, np.float32)
     depth[hi] = t[hi]
 
     grazing = np.zeros(h * w, bool)
-    grazing[hi] = np.abs(b[hi]) < math.cos(math.radians(p.max_incidence_deg)) * np.sqrt(
+    grazing[hi] = np.abs(b_hit) < math.cos(math.radians(p.max_incidence_deg)) * np.sqrt(
         dx * dx + dy * dy + 1)
     outside = np.zeros(h * w, bool)
     if crop is not None and len(hi):

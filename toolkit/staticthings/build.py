@@ -198,7 +198,7 @@ def run(args) -> int:
     from toolkit.errors import UserError
     from toolkit.executor import map_units
     from toolkit.pack import PackWriter, json_digest
-    from toolkit.staticthings.scene import SceneConfig, _listing
+    from toolkit.staticthings.scene import SceneConfig, input_files
 
     split = args.split
     size = parse_size(args.size)
@@ -213,8 +213,8 @@ def run(args) -> int:
     indices = sequence_indices(split, args.sequences)
     meshes = str(Path(args.meshes).resolve()) if args.meshes else None
     textures = str(Path(args.textures).resolve()) if args.textures else None
-    n_mesh_files = len(_listing("meshes", meshes)) if meshes else 0       # UserError if none
-    n_texture_files = len(_listing("textures", textures)) if textures else 0
+    n_mesh_files = len(input_files("meshes", meshes)) if meshes else 0       # UserError if none
+    n_texture_files = len(input_files("textures", textures)) if textures else 0
 
     cfg = SceneConfig(size=size, photometric=float(args.photometric),
                       specular_fraction=float(args.specular))

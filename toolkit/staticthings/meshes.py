@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.errors import UserError
 from toolkit.staticthings.files import list_input_files
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")

@@ -76,7 +76,9 @@ class Sequence:
 
 
 @functools.lru_cache(maxsize=4)
-def _listing(kind: str, folder: str) -> tuple[str, ...]:
+def input_files(kind: str, folder: str) -> tuple[str, ...]:
+    """The mesh or image files (kind "meshes" or "textures") under a folder, sorted; UserError if
+    it holds none. Cached: every sequence of a build lists the same folder."""
     files = meshlib.list_mesh_files(folder) if kind == "meshes" else texlib.list_texture_files(folder)
     return tuple(str(p) for p in files)
 
@@ -115,8 +117,8 @@ class Assets:
     def __init__(self, meshes_dir: str | None = None, textures_dir: str | None = None):
         self.meshes_dir = meshes_dir
         self.textures_dir = textures_dir
-        self.mesh_files = _listing("meshes", meshes_dir) if meshes_dir else ()
-        self.texture_files = _listing("textures", textures_dir) if textures_dir else ()
+        self.mesh_files = input_files("meshes", meshes_dir) if meshes_dir else ()
+        self.texture_files = input_files("textures", textures_dir) if textures_dir else ()
         self.skipped: dict[str, str] = {}
         self.used: dict[str, str] = {}
 

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-from toolkit.errors import UserError
 from toolkit.staticthings.files import list_input_files
 
 TEXTURE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")

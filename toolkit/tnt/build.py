@@ -90,6 +90,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     for name, value in asdict(GtDepthParams()).items():
         g.add_argument("--gt-" + name.replace("_", "-"), dest="gt_" + name, type=type(value),
                        default=value, metavar="V", help=f"{PARAM_HELP[name]} (default: {value})")
+    # the common builder options mean something narrower here
+    for action in p._actions:
+        if action.dest == "jobs":
+            action.help = ("threads for COLMAP (features, matching, mapping, undistortion) and "
+                           "for Embree GT casting; keyviews are rendered one after another "
+                           "(default: %(default)s)")
+        elif action.dest == "scheduler":
+            action.help = "not supported by this builder (the GT stage holds the whole cloud)"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -436,6 +444,39 @@ def write_pack(results: list[dict], out: Path, split: str, params: dict) -> Path
     return path
 
 
+def check_arguments(args) -> None:
+    """Options out of range fail before any (hours-long) reconstruction starts."""
+    from toolkit.gt_depth import GtDepthParams
+    from toolkit.tnt import align
+
+    if args.scheduler:
+        raise UserError("--scheduler: the tnt builder runs on one machine (use --jobs for "
+                        "threads)")
+    for opt, value, lo in (("--jobs", args.jobs, 1), ("--keyview-stride", args.keyview_stride, 1),
+                           ("--keyview-offset", args.keyview_offset, 0),
+                           ("--max-features", args.max_features, 1),
+                           ("--exhaustive-max", args.exhaustive_max, 2),
+                           ("--overlap", args.overlap, 1)):
+        if value < lo:
+            raise UserError(f"{opt} {value}: must be >= {lo}")
+    for opt, value in (("--ransac-threshold", args.ransac_threshold),
+                       ("--icp-max-rms-growth", args.icp_max_rms_growth),
+                       ("--tau", 1.0 if args.tau is None else args.tau)):
+        if not value > 0:
+            raise UserError(f"{opt} {value}: must be > 0")
+    if args.scenes and len(set(args.scenes)) != len(args.scenes):
+        raise UserError(f"--scenes {' '.join(args.scenes)}: a scene is named twice")
+    if args.vocab_tree and not Path(args.vocab_tree).is_file():
+        raise UserError(f"--vocab-tree {args.vocab_tree}: file not found")
+    GtDepthParams(**{k: getattr(args, "gt_" + k) for k in asdict(GtDepthParams())}).check()
+    if not args.no_icp and args.tau is None:
+        unknown = [s for s in (args.scenes or PUBLISHED_SCENES) if s not in align.SCENE_TAU]
+        if unknown:
+            raise UserError(f"--scenes {' '.join(unknown)}: no ICP voxel size τ known for "
+                            f"{'this scene' if len(unknown) == 1 else 'these scenes'}; pass "
+                            "--tau METRES (or --no-icp)")
+
+
 def run(args) -> int:
     from toolkit.gt_depth import GtDepthParams
 
@@ -444,6 +485,7 @@ def run(args) -> int:
     scenes = args.scenes or list(PUBLISHED_SCENES)
     if not Path(args.raw).is_dir():
         raise UserError(f"{args.raw}: --raw folder not found")
+    check_arguments(args)
 
     def log(msg):
         print(msg, file=sys.stderr, flush=True)
