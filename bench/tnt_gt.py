@@ -9,7 +9,7 @@ The cloud is a laser-scan-like sample of the synthetic T&T scene of tests/_tnt_h
 (2 mm noise, 0.5 % floating outliers). Usage:
 
     python bench/tnt_gt.py                     # 2M and 5M points, extrapolated to 20M
-    python bench/tnt_gt.py --points 20000000   # measure 20M directly (4.5 GB peak measured)
+    python bench/tnt_gt.py --points 20000000   # measure 20M directly (3.8 GB peak measured)
 """
 from __future__ import annotations
 

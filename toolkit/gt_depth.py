@@ -3,8 +3,9 @@
 A point cloud has nothing for a ray to hit, and projecting points without occlusion lets far
 surfaces show through near ones. So every point becomes a small oriented disc (a "surfel"):
 
-1. Local geometry from the k nearest neighbours (Open3D's nearest-neighbour search): spacing
-   s_i = distance to the k-th neighbour, normal n_i = smallest principal axis of the neighbours.
+1. Local geometry from the k nearest neighbours (scipy's cKDTree, queried on all cores in the
+   tree's own point order for memory locality): spacing s_i = distance to the k-th neighbour,
+   normal n_i = smallest principal axis of the neighbours.
 2. Floating points are dropped: a point farther than `offplane_ratio`·s_i from its neighbours'
    plane, or whose spacing exceeds `isolation_ratio` times the median spacing of its
    neighbours or `max_spacing_ratio` times the median spacing of the whole cloud, is not part
@@ -107,7 +108,7 @@ class SurfelScene:
 
     def __init__(self, points: np.ndarray, params: GtDepthParams = GtDepthParams(),
                  chunk: int = 1 << 20, progress: bool = False):
-        import open3d.core as o3c
+        from scipy.spatial import cKDTree
 
         from toolkit.raycast import MeshScene
 
@@ -117,8 +118,13 @@ class SurfelScene:
             raise UserError(f"GT point cloud: need more than {params.knn} points (N, 3), got "
                             f"{pts.shape}")
         n, k = len(pts), params.knn
-        nns = o3c.nns.NearestNeighborSearch(o3c.Tensor.from_numpy(pts))
-        nns.knn_index()
+        # Work in the k-d tree's leaf order: neighbours then lie close in memory, which makes
+        # the queries and every gather below several times faster than in scan order.
+        tree = cKDTree(pts, leafsize=16, balanced_tree=False, compact_nodes=False)
+        order = tree.indices.astype(np.int64)
+        rank = np.empty(n, np.int32)
+        rank[order] = np.arange(n, dtype=np.int32)     # scan index -> position in tree order
+        pts = pts[order]
         spacing = np.empty(n, np.float32)
         normals = np.empty((n, 3), np.float32)
         offplane = np.empty(n, np.float32)
@@ -129,20 +135,21 @@ class SurfelScene:
             rng = tqdm(rng, desc="surfels: neighbours", unit="chunk", dynamic_ncols=True)
         for s in rng:
             e = min(n, s + chunk)
-            idx, d2 = nns.knn_search(o3c.Tensor.from_numpy(pts[s:e]), k + 1)
-            idx, d2 = idx.numpy()[:, 1:], d2.numpy()[:, 1:]   # drop the point itself
+            d, idx = tree.query(pts[s:e], k + 1, workers=-1)
+            idx = rank[idx[:, 1:]]                     # drop the point itself
             neigh[s:e] = idx
-            spacing[s:e] = np.sqrt(d2.max(1))
-            nb = pts[idx]                          # (c, k, 3)
-            c = nb.mean(1)
-            q = nb - c[:, None]
-            cov = [(q[:, :, i] * q[:, :, j]).sum(1, dtype=np.float64)
+            spacing[s:e] = d[:, k]                     # distances come sorted
+            nb = pts[idx]                              # (c, k, 3)
+            c = np.einsum("nkj->nj", nb) / np.float32(k)   # einsum: ~3x faster than mean(1)
+            # centred coordinates per component, (3, c, k) float64, for the covariance sums
+            q = np.ascontiguousarray((nb - c[:, None]).transpose(2, 0, 1), dtype=np.float64)
+            cov = [np.einsum("nk,nk->n", q[i], q[j])
                    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
             nrm = _smallest_eigenvector(*cov)
             normals[s:e] = nrm
             offplane[s:e] = np.abs(((pts[s:e] - c) * nrm).sum(1))
-            del nb, q, cov
-        del nns
+            del nb, q, cov, d, idx
+        del tree
         med_neigh = np.empty(n, np.float32)
         half = k // 2
         for s in range(0, n, chunk):
@@ -161,8 +168,13 @@ class SurfelScene:
         self.centres = pts[keep]
         self.normals = normals[keep]
         self.radii = (params.surfel_scale * spacing[keep]).astype(np.float32)
-        del pts, normals, spacing, offplane, med_neigh
-        verts = _triangles(self.centres, self.normals, self.radii, params.seed)
+        # the in-plane rotations are drawn in scan order, so they do not depend on the tree
+        kept_scan = np.zeros(n, bool)
+        kept_scan[order[keep]] = True
+        draw = np.cumsum(kept_scan, dtype=np.int64)[order[keep]] - 1
+        del pts, normals, spacing, offplane, med_neigh, kept_scan, order, rank
+        verts = _triangles(self.centres, self.normals, self.radii, params.seed, draw)
+        del draw
         faces = np.arange(3 * len(keep), dtype=np.int32).reshape(-1, 3)
         self.mesh = MeshScene(verts.reshape(-1, 3), faces)
         del verts, faces
@@ -217,38 +229,60 @@ def _smallest_eigenvector(a, b, c, d, e, f) -> np.ndarray:
     det = (a0 * (b0 * c0 - f * f) - d * (d * c0 - f * e) + e * (d * f - b0 * e)) / (2 * p ** 3)
     phi = np.arccos(np.clip(det, -1, 1)) / 3
     lam = m + 2 * p * np.cos(phi + 2 * np.pi / 3)          # the smallest root
-    r0 = np.stack([a - lam, d, e], 1)
-    r1 = np.stack([d, b - lam, f], 1)
-    r2 = np.stack([e, f, c - lam], 1)
-    # the null vector is the largest cross product of two rows of (A − λI)
-    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], 1)
-    norms = np.linalg.norm(cands, axis=2)
-    best = norms.argmax(1)
-    v = cands[np.arange(len(a)), best]
-    nv = norms[np.arange(len(a)), best][:, None]
-    v = np.where(nv > 0, v / np.where(nv > 0, nv, 1), [[0.0, 0.0, 1.0]])
+    # the null vector is the largest cross product of two rows of (A − λI), written out per
+    # component (np.cross and np.stack on (N, 3) arrays are several times slower)
+    al, bl, cl = a - lam, b - lam, c - lam
+    best = None
+    for x, y, z in ((d * f - e * bl, e * d - al * f, al * bl - d * d),      # row0 × row1
+                    (d * cl - e * f, e * e - al * cl, al * f - d * e),      # row0 × row2
+                    (bl * cl - f * f, f * e - d * cl, d * f - bl * e)):     # row1 × row2
+        n2 = x * x + y * y + z * z
+        if best is None:
+            best, vx, vy, vz = n2, x, y, z
+        else:
+            better = n2 > best
+            best = np.where(better, n2, best)
+            vx, vy, vz = (np.where(better, x, vx), np.where(better, y, vy),
+                          np.where(better, z, vz))
+    nv = np.sqrt(best)
+    ok = nv > 0
+    inv = 1 / np.where(ok, nv, 1)
+    v = np.stack([np.where(ok, vx * inv, 0), np.where(ok, vy * inv, 0),
+                  np.where(ok, vz * inv, 1)], 1)
     return v.astype(np.float32)
 
 
-def _triangles(centres, normals, radii, seed) -> np.ndarray:
-    """(N, 3, 3) float32: equilateral triangles in each tangent plane, inradius = radii."""
+def _triangles(centres, normals, radii, seed, draw=None) -> np.ndarray:
+    """(N, 3, 3) float32: equilateral triangles in each tangent plane, inradius = radii.
+    Triangle i gets the draw[i]-th random rotation of the seed's stream (default: i-th)."""
     n = len(centres)
     out = np.empty((n, 3, 3), np.float32)
-    rng = np.random.default_rng(seed)
+    phi_all = np.random.default_rng(seed).uniform(0, 2 * np.pi, n)
+    if draw is not None:
+        phi_all = phi_all[draw]
     chunk = 1 << 21
     for s in range(0, n, chunk):
         e = min(n, s + chunk)
-        nrm = normals[s:e].astype(np.float64)
-        helper = np.where(np.abs(nrm[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-        u = np.cross(nrm, helper)
-        u /= np.linalg.norm(u, axis=1, keepdims=True)
-        v = np.cross(nrm, u)
-        phi = rng.uniform(0, 2 * np.pi, e - s)
+        nx, ny, nz = (normals[s:e, i] for i in range(3))
+        # u = n × helper (x axis, or y where n is nearly along x), unit; v = n × u
+        along_x = np.abs(nx) >= 0.9
+        ux = np.where(along_x, -nz, 0)
+        uy = np.where(along_x, 0, nz)
+        uz = np.where(along_x, nx, -ny)
+        inv = 1 / np.sqrt(ux * ux + uy * uy + uz * uz)
+        ux, uy, uz = ux * inv, uy * inv, uz * inv
+        vx, vy, vz = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux
+        phi = phi_all[s:e]
+        # circumradius of an equilateral triangle = 2 × inradius
+        r2 = 2 * radii[s:e]
+        cos0, sin0 = np.cos(phi).astype(np.float32), np.sin(phi).astype(np.float32)
         for j in range(3):
-            a = phi + j * 2 * np.pi / 3
-            # circumradius of an equilateral triangle = 2 × inradius
-            off = (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v) * (2 * radii[s:e, None])
-            out[s:e, j] = centres[s:e] + off
+            cj, sj = math.cos(j * 2 * math.pi / 3), math.sin(j * 2 * math.pi / 3)
+            ca = (cos0 * np.float32(cj) - sin0 * np.float32(sj)) * r2   # cos(phi + j·120°)·2r
+            sa = (sin0 * np.float32(cj) + cos0 * np.float32(sj)) * r2
+            out[s:e, j, 0] = centres[s:e, 0] + ca * ux + sa * vx
+            out[s:e, j, 1] = centres[s:e, 1] + ca * uy + sa * vy
+            out[s:e, j, 2] = centres[s:e, 2] + ca * uz + sa * vz
     return out
 
 
@@ -257,49 +291,52 @@ def render_gt_depth(scene: SurfelScene, K: np.ndarray, pose: np.ndarray,
                     threads: int = 1):
     """Filtered GT z-depth (H, W) float32 (0 = invalid) for one camera (world-to-camera pose).
     With return_details, also a dict of the boolean masks each filter removed."""
-    from toolkit.raycast import camera_rays
-
     p = scene.params
     h, w = size
-    origin, dirs = camera_rays(K, pose, size)
-    dirs = np.ascontiguousarray(dirs, np.float32)   # what Embree casts; converted once
+    K = np.asarray(K, np.float64)
+    R = np.asarray(pose, np.float64)[:3, :3]
+    origin = -R.T @ np.asarray(pose, np.float64)[:3, 3]
+    # rays with camera-frame z = 1 (t is the z-depth), built in float32 straight away:
+    # d_world = R^T K^-1 (x, y, 1) = x·m0 + y·m1 + m2
+    m = (R.T @ np.linalg.inv(K)).astype(np.float32)
+    dirs = np.empty((h, w, 3), np.float32)
+    np.multiply(np.arange(w, dtype=np.float32)[:, None], m[:, 0], out=dirs[0])
+    dirs[1:] = dirs[0]
+    dirs += np.arange(h, dtype=np.float32)[:, None, None] * m[:, 1] + m[:, 2]
+    dirs = dirs.reshape(-1, 3)
     t, surfel = scene.cast(origin, dirs, threads=threads)
+    t = t.astype(np.float32, copy=False)
     hit = surfel >= 0
-    hi = np.flatnonzero(hit)
-    sid = surfel[hi]
-    # camera-frame normal and ray direction (z = 1) of the hit pixels only (einsum: numpy's
-    # matmul of an (N, 3) array by a 3×3 matrix is several times slower)
-    n_hit = np.einsum("ij,kj->ik", scene.normals[sid], pose[:3, :3].astype(np.float32))
-    n_cam = np.zeros((h * w, 3), np.float32)
-    n_cam[hi] = n_hit
+    # whole-image arrays (most pixels hit: cheaper than gathering and scattering the hits);
+    # a miss reads surfel 0, whose values are masked out below
+    sid = np.where(hit, surfel, 0)
+    # camera-frame normal (take: several times faster than fancy indexing of rows)
+    n_cam = scene.normals.take(sid, axis=0) @ R.T.astype(np.float32)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    row, col = np.divmod(hi, w)
-    dx = (col - cx).astype(np.float32) / np.float32(fx)
-    dy = (row - cy).astype(np.float32) / np.float32(fy)
-    b_hit = n_hit[:, 0] * dx + n_hit[:, 1] * dy + n_hit[:, 2]   # n · d
-    b = np.zeros(h * w, np.float32)
-    b[hi] = b_hit
-    depth = np.zeros(h * w, np.float32)
-    depth[hi] = t[hi]
+    dx = ((np.arange(w) - cx) / fx).astype(np.float32)          # ray direction (dx, dy, 1)
+    dy = ((np.arange(h) - cy) / fy).astype(np.float32)[:, None]
+    n_cam = n_cam.reshape(h, w, 3)
+    b = n_cam[..., 0] * dx + n_cam[..., 1] * dy + n_cam[..., 2]   # n · d
+    hit = hit.reshape(h, w)
+    depth = np.where(hit, t.reshape(h, w), np.float32(0))
 
-    grazing = np.zeros(h * w, bool)
-    grazing[hi] = np.abs(b_hit) < math.cos(math.radians(p.max_incidence_deg)) * np.sqrt(
-        dx * dx + dy * dy + 1)
-    outside = np.zeros(h * w, bool)
-    if crop is not None and len(hi):
-        outside[hi] = ~crop.contains(origin + t[hi, None] * dirs[hi])
+    cos_max = np.float32(math.cos(math.radians(p.max_incidence_deg)))
+    grazing = hit & (np.abs(b) < cos_max * np.sqrt(dx * dx + dy * dy + 1))
+    outside = np.zeros((h, w), bool)
+    if crop is not None and hit.any():
+        hi = np.flatnonzero(hit)
+        x = origin + t.take(hi)[:, None] * dirs.take(hi, axis=0)     # hit points, world frame
+        outside.ravel()[hi] = ~crop.contains(x)
 
-    f = float(np.sqrt(fx * fy))
-    radius_px = np.zeros(h * w, np.float32)
-    radius_px[hi] = scene.radii[sid] * f / t[hi]
-    edge = _discontinuities(depth.reshape(h, w), b.reshape(h, w), n_cam.reshape(h, w, 3),
-                            radius_px.reshape(h, w), K, p.edge_window_px, p.edge_far_px,
+    f = np.float32(np.sqrt(fx * fy))
+    radius_px = scene.radii.take(sid).reshape(h, w) * f / t.reshape(h, w)   # 0 on a miss
+    edge = _discontinuities(depth, b, n_cam, radius_px, K, p.edge_window_px, p.edge_far_px,
                             p.edge_rel)
-    valid = hit & ~grazing & ~outside & ~edge.ravel()
-    out = np.where(valid, depth, 0).astype(np.float32).reshape(h, w)
+    valid = hit & ~grazing & ~outside & ~edge
+    out = np.where(valid, depth, np.float32(0))
     if return_details:
-        return out, {"hit": hit.reshape(h, w), "grazing": grazing.reshape(h, w),
-                     "outside_crop": outside.reshape(h, w), "edge": edge & hit.reshape(h, w)}
+        return out, {"hit": hit, "grazing": grazing, "outside_crop": outside,
+                     "edge": edge & hit}
     return out
 
 
@@ -323,26 +360,28 @@ def _discontinuities(depth, b, n_cam, radius_px, K, max_window, far_window, rel)
     nx, ny = n_cam[..., 0] / np.float32(K[0, 0]), n_cam[..., 1] / np.float32(K[1, 1])
     near = np.zeros((h, w), bool)
     far = np.zeros((h, w), bool)
-    for dy, dx in ((0, 1), (1, 0)):
-        P = (slice(0, h - dy), slice(0, w - dx))
-        Q = (slice(dy, h), slice(dx, w))
+    for axis, n_step in ((1, nx), (0, ny)):
+        # P = each pixel, Q = its right (axis 1) or lower (axis 0) neighbour, one pixel on
+        P = (slice(None), slice(0, w - 1)) if axis else (slice(0, h - 1), slice(None))
+        Q = (slice(None), slice(1, w)) if axis else (slice(1, h), slice(None))
         tp, tq = depth[P], depth[Q]
         hp, hq = hit[P], hit[Q]
-        off_p = np.abs(tq * (b[P] + nx[P] * dx + ny[P] * dy) - a[P]) > rel * tp
-        off_q = np.abs(tp * (b[Q] - nx[Q] * dx - ny[Q] * dy) - a[Q]) > rel * tq
-        disc = (off_p & off_q) | (hp != hq)
-        p_near = hp & (~hq | (tp < tq))
-        q_near = hq & (~hp | (tq < tp))
-        near[P] |= disc & p_near
-        near[Q] |= disc & q_near
-        far[P] |= disc & hp & ~p_near
-        far[Q] |= disc & hq & ~q_near
+        # the ray of the neighbour one pixel along x (y) is d ± (1/fx, 0, 0) ((0, 1/fy, 0))
+        off_p = np.abs(tq * (b[P] + n_step[P]) - a[P]) > rel * tp
+        off_q = np.abs(tp * (b[Q] - n_step[Q]) - a[Q]) > rel * tq
+        one_hit = hp != hq                 # a seed pair, the hitting pixel is the near one
+        both = off_p & off_q & hp & hq
+        p_closer = tp < tq
+        near[P] |= (one_hit & hp) | (both & p_closer)
+        near[Q] |= (one_hit & hq) | (both & (tq < tp))
+        far[P] |= both & ~p_closer
+        far[Q] |= both & (tq >= tp)
     flag = near | far
     win = np.minimum(max_window, np.ceil(radius_px) + 1).astype(np.int16)
     inf = np.float32(np.inf)
-    for r in range(1, max_window + 1):
+    for r in range(2, max_window + 1):    # a window of 1 is the seed itself, flagged above
         seeds = near & (win == r)
-        if r > 1 and seeds.any():
+        if seeds.any():
             k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r - 1, 2 * r - 1))
             m = cv2.erode(np.where(seeds, depth, inf), k)          # nearest seed depth
             with np.errstate(over="ignore"):
