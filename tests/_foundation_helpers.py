@@ -1,6 +1,7 @@
 """Shared helpers for the foundation tests (pack, rgbd, CLI)."""
 from __future__ import annotations
 
+import ast
 import shutil
 import subprocess
 import sys
@@ -91,3 +92,16 @@ def copy_demo(dst: Path) -> Path:
 def run_cli(*args: str, cwd: Path = ROOT, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "toolkit", *map(str, args)], cwd=cwd,
                           capture_output=True, text=True, timeout=timeout)
+
+
+HEAVY_MODULES = {"torch", "pycolmap", "open3d", "pyvista", "trimesh", "embreex", "matplotlib", "dask"}
+
+
+def heavy_modules_loaded_by(statement: str, heavy: set[str] = HEAVY_MODULES) -> list[str]:
+    """Which of `heavy` a fresh interpreter has imported after running `statement`."""
+    code = (f"import sys; {statement}; heavy = {sorted(heavy)!r}; "
+            "print(sorted(set(heavy) & {m.split('.')[0] for m in sys.modules}))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    return ast.literal_eval(r.stdout.strip())

@@ -13,7 +13,7 @@ import textwrap
 import h5py
 import numpy as np
 import pytest
-from _foundation_helpers import ROOT, make_pack
+from _foundation_helpers import HEAVY_MODULES, ROOT, heavy_modules_loaded_by, make_pack
 
 from toolkit.pack import Pack, PackError, PackWriter, compute_content_digest, open_packs
 from toolkit.verify_pack import verify
@@ -312,10 +312,5 @@ def test_digest_ignores_file_layout(pack_and_truth, tmp_path):
 
 def test_reader_imports_no_heavy_dependencies():
     """eval/ and baseline/ read packs without loading the builders' or training's libraries."""
-    code = ("import sys, toolkit.pack; heavy = {'torch', 'pycolmap', 'open3d', 'pyvista', "
-            "'trimesh', 'embreex', 'matplotlib', 'dask', 'scipy'}; "
-            "print(sorted(heavy & {m.split('.')[0] for m in sys.modules}))")
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                       timeout=60)
-    assert r.returncode == 0, r.stderr
-    assert r.stdout.strip() == "[]"
+    heavy = HEAVY_MODULES | {"scipy"}
+    assert heavy_modules_loaded_by("import toolkit.pack", heavy) == []
