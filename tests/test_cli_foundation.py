@@ -82,6 +82,59 @@ def test_show_with_osmesa(demo_pack, tmp_path):
     """The other headless VTK route (when no EGL driver is installed)."""
     import ctypes.util
     import os
+    import subprocess
+    import sys
+
+    from _foundation_helpers import ROOT
+
+    if not ctypes.util.find_library("OSMesa"):
+        pytest.skip("libOSMesa not installed")
+    out = tmp_path / "fig.png"
+    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkOSOpenGLRenderWindow")
+    env.pop("DISPLAY", None)
+    r = subprocess.run([sys.executable, "-m", "toolkit", "show", str(demo_pack), "--out", str(out)],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert cv2.imread(str(out)) is not None
+
+
+def test_render_3d_draws_points_and_frusta(demo_pack):
+    from toolkit.pack import Pack
+    from toolkit.show import render_3d
+
+    with Pack(demo_pack) as pack:
+        img = render_3d(pack[0], size_px=(320, 240), max_points=5000)
+    assert img.ndim == 3 and img.shape[2] == 3 and img.shape[0] <= 240 and img.shape[1] <= 320
+    assert min(img.shape[:2]) > 60   # cropped to the content, which is not a speck
+    white = (img > 250).all(axis=2)
+    red = (img[..., 0] > 200) & (img[..., 1] < 80) & (img[..., 2] < 80)   # the key frustum
+    assert 0.02 < (~white).mean() < 0.9 and red.sum() > 20
+
+
+def test_errors_are_one_line(tmp_path):
+    r = run_cli("inspect", tmp_path / "none.h5")
+    assert r.returncode == 1 and r.stderr.startswith("error: ") and "no such pack file" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = run_cli("build", "rgbd", "--raw", tmp_path, "--out", tmp_path / "o")
+    assert r.returncode == 1 and "no image folder" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_verify_folder_and_missing_sample_messages(demo_pack, tmp_path, capsys):
+    from toolkit.cli import main
+
+    assert main(["verify", str(demo_pack.parent)]) == 0          # a folder: its *.h5 packs
+    assert capsys.readouterr().out.startswith(f"OK   {demo_pack}")
+    (tmp_path / "empty").mkdir()
+    assert main(["verify", str(tmp_path / "empty")]) == 1        # nothing verified is a failure
+    assert "folder has no *.h5 pack files" in capsys.readouterr().err
+    assert main(["show", str(demo_pack), "--sample", "nope", "--out", str(tmp_path / "f.png")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {demo_pack}: no sample named 'nope'\n")   # not a quoted repr
+
+
+def test_command_line_imports_no_heavy_dependencies():
+    """Every builder registers its options, but `toolkit inspect` must not pay for pycolmap,
+    open3d, Embree or torch: builders import those inside run()."""
     from _foundation_helpers import heavy_modules_loaded_by
 
     assert heavy_modules_loaded_by("import toolkit.cli as c; c.build_parser()") == []
