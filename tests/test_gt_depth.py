@@ -115,3 +115,37 @@ def test_discontinuity_filter_removes_the_silhouette_band():
     wall = (ring > 43) & (ring < 56)                # the wall ends at 3 m / 10 m -> 60 px
     assert (depth[wall] > 0).mean() > 0.99
     assert np.allclose(depth[wall & (depth > 0)], 10.0, atol=0.02)
+
+
+def test_surfel_scene_is_the_same_for_any_thread_count_and_chunk_size(scan):
+    """The chunks run side by side on threads and write their own slices: one thread with one
+    chunk and two threads with many small chunks build bit-identical scenes."""
+    _, points = scan
+    points = points[:120_000]
+    one = SurfelScene(points, threads=1, chunk=1 << 20)
+    many = SurfelScene(points, threads=2, chunk=7_001)
+    for name in ("centres", "normals", "radii"):
+        assert np.array_equal(getattr(one, name), getattr(many, name)), name
+    assert one.stats == many.stats
+    from toolkit.gt_depth import _triangles
+    a = _triangles(one.centres, one.normals, one.radii, 0, threads=1)
+    b = _triangles(one.centres, one.normals, one.radii, 0, threads=2)
+    assert np.array_equal(a, b)
+
+
+def test_chunk_bounds_cover_the_range_and_errors_propagate():
+    from toolkit.chunks import chunk_bounds, for_chunks
+    for n, chunk, threads in ((0, 5, 2), (1, 5, 2), (10, 3, 1), (1000, 64, 2), (17, 1 << 20, 2)):
+        b = chunk_bounds(n, chunk, threads)
+        covered = np.concatenate([np.arange(s, e) for s, e in b]) if b else np.arange(0)
+        assert np.array_equal(covered, np.arange(n)) and all(e - s <= chunk for s, e in b)
+    seen = np.zeros(100, int)
+
+    def work(s, e):
+        if s >= 50:
+            raise ValueError(f"chunk {s}")
+        seen[s:e] += 1
+
+    with pytest.raises(ValueError, match="chunk"):
+        for_chunks(work, 100, 10, threads=2)
+    assert seen.max() <= 1

@@ -101,3 +101,30 @@ def test_mesh_scene_rejects_bad_input():
         MeshScene(np.zeros((3, 3)), np.zeros((0, 3), int))
     with pytest.raises(ValueError, match="out of range"):
         MeshScene(np.zeros((3, 3)), np.array([[0, 1, 3]]))
+
+
+def test_triangle_soup_in_parts_gives_the_nearest_hit_over_all_parts():
+    """Split into several Open3D scenes (part_triangles small), a layered soup of triangles
+    (three jittered copies of a sphere behind one another, in shuffled order) gives the same
+    distances as one scene, and every hit's triangle really lies at that distance."""
+    from toolkit.raycast import TriangleSoupScene
+
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    rng = np.random.default_rng(3)
+    layers = [ico.vertices[ico.faces] * r + [0, 0, 3] + rng.normal(0, 0.002, (len(ico.faces), 3, 3))
+              for r in (0.6, 0.8, 1.0)]
+    soup = np.concatenate(layers)[rng.permutation(3 * len(ico.faces))].astype(np.float32)
+    origin, dirs = camera_rays(K, POSES[1], SIZE)
+    one = TriangleSoupScene(soup)
+    split = TriangleSoupScene(soup, part_triangles=len(soup) // 3 + 1)
+    assert one.parts == 1 and split.parts == 3
+    a, b = one.cast(origin, dirs), split.cast(origin, dirs, threads=2)
+    np.testing.assert_array_equal(a.t, b.t)
+    np.testing.assert_array_equal(a.hit, b.hit)
+    assert a.hit.any() and (~a.hit).any()
+    # the reported triangle is hit at the reported distance (barycentric point on the ray)
+    tri = soup[b.triangle[b.hit]]
+    p = (1 - b.u[b.hit] - b.v[b.hit])[:, None] * tri[:, 0] + b.u[b.hit, None] * tri[:, 1] \
+        + b.v[b.hit, None] * tri[:, 2]
+    on_ray = origin + b.t[b.hit, None] * dirs[b.hit]
+    np.testing.assert_allclose(p, on_ray, atol=1e-4)

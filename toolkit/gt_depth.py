@@ -107,14 +107,18 @@ class SurfelScene:
     """Embree scene of disc surfels built from a point cloud (see the module docstring)."""
 
     def __init__(self, points: np.ndarray, params: GtDepthParams = GtDepthParams(),
-                 crop=None, chunk: int = 1 << 20, progress: bool = False):
+                 crop=None, chunk: int = 1 << 20, progress: bool = False, threads: int | None = None):
         """`crop` (an object with contains(points) -> bool mask, e.g. tnt.formats.CropVolume)
-        marks the surfels whose GT point lies outside it: they occlude, but give no depth."""
+        marks the surfels whose GT point lies outside it: they occlude, but give no depth.
+        `threads` (default: all cores) process chunks of points side by side; the scene is the
+        same for any number of threads."""
         from scipy.spatial import cKDTree
 
+        from toolkit.chunks import default_threads, for_chunks
         from toolkit.raycast import TriangleSoupScene
 
         self.params = params
+        threads = default_threads() if threads is None else max(1, int(threads))
         pts = np.ascontiguousarray(points, dtype=np.float32)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) <= params.knn:
             raise UserError(f"GT point cloud: need more than {params.knn} points (N, 3), got "
@@ -131,32 +135,38 @@ class SurfelScene:
         normals = np.empty((n, 3), np.float32)
         offplane = np.empty(n, np.float32)
         neigh = np.empty((n, k), np.int32)
-        rng = range(0, n, chunk)
-        if progress:
-            from tqdm import tqdm
-            rng = tqdm(rng, desc="surfels: neighbours", unit="chunk", dynamic_ncols=True)
-        for s in rng:
-            e = min(n, s + chunk)
-            d, idx = tree.query(pts[s:e], k + 1, workers=-1)
+
+        def local_geometry(s: int, e: int) -> None:
+            # one thread per chunk: the query and the numpy work below release the GIL
+            d, idx = tree.query(pts[s:e], k + 1, workers=1)
             idx = rank[idx[:, 1:]]                     # drop the point itself
             neigh[s:e] = idx
             spacing[s:e] = d[:, k]                     # distances come sorted
             nb = pts[idx]                              # (c, k, 3)
             c = np.einsum("nkj->nj", nb) / np.float32(k)   # einsum: ~3x faster than mean(1)
             # centred coordinates per component, (3, c, k) float64, for the covariance sums
-            q = np.ascontiguousarray((nb - c[:, None]).transpose(2, 0, 1), dtype=np.float64)
+            # (subtracted in float32, stored as float64; per component: no strided transpose)
+            q = np.empty((3, e - s, k), np.float64)
+            for j in range(3):
+                np.subtract(nb[:, :, j], c[:, j:j + 1], out=q[j], dtype=np.float32, casting="unsafe")
             cov = [np.einsum("nk,nk->n", q[i], q[j])
                    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
             nrm = _smallest_eigenvector(*cov)
             normals[s:e] = nrm
             offplane[s:e] = np.abs(((pts[s:e] - c) * nrm).sum(1))
-            del nb, q, cov, d, idx
+
+        # chunks of 64k points: the element-wise float64 temporaries stay in the CPU cache
+        # (several times faster than 1M-point chunks; the values do not depend on the size)
+        for_chunks(local_geometry, n, min(chunk, 1 << 16), threads,
+                   "surfels: neighbours" if progress else None)
         del tree
         med_neigh = np.empty(n, np.float32)
         half = k // 2
-        for s in range(0, n, chunk):
-            e = min(n, s + chunk)
+
+        def neighbour_median(s: int, e: int) -> None:
             med_neigh[s:e] = np.partition(spacing[neigh[s:e]], half, axis=1)[:, half]
+
+        for_chunks(neighbour_median, n, chunk, threads)
         del neigh
         global_median = float(np.median(spacing))
         floating = ((offplane > params.offplane_ratio * spacing)
@@ -176,7 +186,7 @@ class SurfelScene:
         kept_scan[order[keep]] = True
         draw = np.cumsum(kept_scan, dtype=np.int64)[order[keep]] - 1
         del pts, normals, spacing, offplane, med_neigh, kept_scan, order, rank
-        verts = _triangles(self.centres, self.normals, self.radii, params.seed, draw)
+        verts = _triangles(self.centres, self.normals, self.radii, params.seed, draw, threads)
         del draw
         self.mesh = TriangleSoupScene(verts)
         del verts
@@ -251,17 +261,18 @@ def _smallest_eigenvector(a, b, c, d, e, f) -> np.ndarray:
     return v.astype(np.float32)
 
 
-def _triangles(centres, normals, radii, seed, draw=None) -> np.ndarray:
+def _triangles(centres, normals, radii, seed, draw=None, threads: int = 1) -> np.ndarray:
     """(N, 3, 3) float32: equilateral triangles in each tangent plane, inradius = radii.
     Triangle i gets the draw[i]-th random rotation of the seed's stream (default: i-th)."""
+    from toolkit.chunks import for_chunks
+
     n = len(centres)
     out = np.empty((n, 3, 3), np.float32)
     phi_all = np.random.default_rng(seed).uniform(0, 2 * np.pi, n)
     if draw is not None:
         phi_all = phi_all[draw]
-    chunk = 1 << 21
-    for s in range(0, n, chunk):
-        e = min(n, s + chunk)
+
+    def triangles(s: int, e: int) -> None:
         nx, ny, nz = (normals[s:e, i] for i in range(3))
         # u = n × helper (x axis, or y where n is nearly along x), unit; v = n × u
         along_x = np.abs(nx) >= 0.9
@@ -282,6 +293,8 @@ def _triangles(centres, normals, radii, seed, draw=None) -> np.ndarray:
             out[s:e, j, 0] = centres[s:e, 0] + ca * ux + sa * vx
             out[s:e, j, 1] = centres[s:e, 1] + ca * uy + sa * vy
             out[s:e, j, 2] = centres[s:e, 2] + ca * uz + sa * vz
+
+    for_chunks(triangles, n, 1 << 21, threads)
     return out
 
 

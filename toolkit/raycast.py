@@ -104,30 +104,52 @@ def camera_rays(K: np.ndarray, pose: np.ndarray, size: tuple[int, int],
     return origin, d_world
 
 
+# Triangles per Embree scene of a TriangleSoupScene. Open3D builds a scene's BVH on one thread
+# and superlinearly: 23.6M surfel triangles take ~37 s as one scene, far less as three (see
+# bench/dtu_gt.py); each extra scene costs ~25 % more casting time. The split depends only on
+# the triangle count, so results never depend on the machine.
+PART_TRIANGLES = 1 << 23
+
+
 class TriangleSoupScene:
     """An Embree scene over independent triangles (N, 3, 3), through Open3D's RaycastingScene
     (Open3D ships Embree): for tens of millions of triangles its setup takes seconds, where
     embreex (MeshScene) copies vertex by vertex at about 1.3 s per million triangles; casting
-    runs at the same speed. Same cast() interface and Hits as MeshScene."""
+    runs at the same speed. Same cast() interface and Hits as MeshScene.
 
-    def __init__(self, triangles: np.ndarray):
+    More than `part_triangles` triangles are split into consecutive parts of equal size, one
+    Open3D scene each; a ray's hit is the nearest over the parts (an exact tie in t goes to the
+    lower triangle id), which is the single scene's nearest hit (a single scene breaks such
+    ties in traversal order)."""
+
+    def __init__(self, triangles: np.ndarray, part_triangles: int = PART_TRIANGLES):
         import open3d as o3d
 
         triangles = np.ascontiguousarray(triangles, dtype=np.float32)
         if triangles.ndim != 3 or triangles.shape[1:] != (3, 3) or len(triangles) == 0:
             raise ValueError(f"triangles must be a non-empty (N, 3, 3) array, got "
                              f"{triangles.shape}")
-        if len(triangles) * 3 >= 2 ** 32:
-            raise ValueError(f"{len(triangles)} triangles: more than uint32 vertex ids allow")
+        if len(triangles) * 3 >= 2 ** 31:
+            raise ValueError(f"{len(triangles)} triangles: more than int32 vertex ids allow")
         self._o3d = o3d
-        self._scene = o3d.t.geometry.RaycastingScene()
-        faces = np.arange(3 * len(triangles), dtype=np.uint32).reshape(-1, 3)
-        self._scene.add_triangles(o3d.core.Tensor.from_numpy(triangles.reshape(-1, 3)),
-                                  o3d.core.Tensor.from_numpy(faces))
+        n = len(triangles)
+        parts = max(1, -(-n // max(1, int(part_triangles))))
+        self._parts = []                        # (first triangle id, Open3D scene)
+        for i in range(parts):
+            s, e = i * n // parts, (i + 1) * n // parts
+            scene = o3d.t.geometry.RaycastingScene()
+            faces = np.arange(3 * (e - s), dtype=np.uint32).reshape(-1, 3)
+            scene.add_triangles(o3d.core.Tensor.from_numpy(triangles[s:e].reshape(-1, 3)),
+                                o3d.core.Tensor.from_numpy(faces))
+            self._parts.append((s, scene))
         self._committed = False
 
+    @property
+    def parts(self) -> int:
+        return len(self._parts)
+
     def commit(self) -> None:
-        """Build the BVH now (Open3D builds it on the first query, on all cores)."""
+        """Build the BVHs now (Open3D builds them on the first query)."""
         if not self._committed:
             self.cast(np.zeros(3, np.float32), np.ones((1, 3), np.float32))
 
@@ -138,12 +160,23 @@ class TriangleSoupScene:
         rays = np.empty((len(directions), 6), np.float32)
         rays[:, :3] = origins
         rays[:, 3:] = directions
-        r = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays), nthreads=threads)
+        rays = self._o3d.core.Tensor.from_numpy(rays)
+        best = None
+        for first, scene in self._parts:
+            r = scene.cast_rays(rays, nthreads=threads)
+            uv = r["primitive_uvs"].numpy()
+            # misses carry Open3D's invalid id 2^32 - 1, which reads as -1 in int32
+            tri = r["primitive_ids"].numpy().view(np.int32)
+            hits = Hits(t=r["t_hit"].numpy(), triangle=np.where(tri >= 0, tri + first, -1).astype(np.int32),
+                        u=uv[:, 0], v=uv[:, 1])
+            if best is None:
+                best = hits
+                continue
+            nearer = hits.t < best.t
+            best = Hits(t=np.where(nearer, hits.t, best.t), triangle=np.where(nearer, hits.triangle, best.triangle),
+                        u=np.where(nearer, hits.u, best.u), v=np.where(nearer, hits.v, best.v))
         self._committed = True
-        uv = r["primitive_uvs"].numpy()
-        # misses carry Open3D's invalid id 2^32 - 1, which reads as -1 in int32
-        return Hits(t=r["t_hit"].numpy(), triangle=r["primitive_ids"].numpy().view(np.int32),
-                    u=uv[:, 0], v=uv[:, 1])
+        return best
 
 
 TILE = 16   # pixels per tile side for tile-order casting

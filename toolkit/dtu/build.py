@@ -29,7 +29,7 @@ from toolkit.errors import UserError
 DESCRIPTION = ("pack the DTU test set (110 samples of 22 scans, 1600x1200) from the DTU and "
                "MVSNet downloads; --gt points re-derives the GT depth from the STL point "
                "clouds (see docs/dtu.md)")
-BUILDER_VERSION = "1"
+BUILDER_VERSION = "2"   # 2: Embree scenes of <= 8.4M triangles (tie hits)
 GT_MODES = ("published", "points", "both")
 
 

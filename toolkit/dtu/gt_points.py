@@ -20,9 +20,12 @@ import numpy as np
 CHUNK = 1 << 20
 
 
-def in_frusta(points: np.ndarray, cameras, size: tuple[int, int], margin_px: float) -> np.ndarray:
+def in_frusta(points: np.ndarray, cameras, size: tuple[int, int], margin_px: float,
+              threads: int = 1) -> np.ndarray:
     """Mask of points in front of and projecting within `margin_px` of the image of any of
-    `cameras` ((K, world-to-camera pose) pairs)."""
+    `cameras` ((K, world-to-camera pose) pairs); chunks of points on `threads` threads."""
+    from toolkit.chunks import for_chunks
+
     h, w = size
     # all cameras' projection matrices K [R | t] stacked: one matrix product per chunk, and
     # the image bounds tested as  -m z <= u z <= (w - 1 + m) z  (no divisions)
@@ -31,8 +34,9 @@ def in_frusta(points: np.ndarray, cameras, size: tuple[int, int], margin_px: flo
     P = np.concatenate([np.asarray(K, np.float64) @ np.asarray(pose, np.float64)[:3]
                         for K, pose in cameras]).astype(np.float32)   # (3C, 4)
     keep = np.zeros(len(points), bool)
-    for s in range(0, len(points), CHUNK):
-        c = np.asarray(points[s:s + CHUNK], np.float32)
+
+    def test_chunk(s: int, e: int) -> None:
+        c = np.asarray(points[s:e], np.float32)
         q = c[:, 0:1] * P[:, 0]
         q += c[:, 1:2] * P[:, 1]
         q += c[:, 2:3] * P[:, 2]
@@ -41,7 +45,9 @@ def in_frusta(points: np.ndarray, cameras, size: tuple[int, int], margin_px: flo
         lo = -margin_px * z
         inside = (z > 1e-9) & (x >= lo) & (y >= lo) & (x <= (w - 1 + margin_px) * z) \
             & (y <= (h - 1 + margin_px) * z)
-        keep[s:s + CHUNK] = inside.any(1)
+        keep[s:e] = inside.any(1)
+
+    for_chunks(test_chunk, len(points), CHUNK, threads)
     return keep
 
 
@@ -59,8 +65,8 @@ def render_keyviews(points_m: np.ndarray, cameras, size, params, margin_px: floa
 
     n_all = len(points_m)
     if margin_px >= 0:
-        points_m = points_m[in_frusta(points_m, cameras, size, margin_px)]
-    scene = SurfelScene(points_m, params, progress=progress)
+        points_m = points_m[in_frusta(points_m, cameras, size, margin_px, threads)]
+    scene = SurfelScene(points_m, params, progress=progress, threads=threads)
     depths = [render_gt_depth(scene, K, pose, size, threads=threads) for K, pose in cameras]
     st = scene.stats
     stats = dict(cloud_points=n_all, in_frusta=len(points_m), surfels=st.kept,

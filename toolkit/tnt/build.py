@@ -31,7 +31,7 @@ from toolkit.errors import UserError
 
 DESCRIPTION = ("Tanks and Temples test set from the public download: COLMAP reconstruction, "
                "alignment to the GT frame, GT depth from the laser scan")
-BUILDER_VERSION = "2"   # 2: crop test per GT point, octagonal edge windows
+BUILDER_VERSION = "3"   # 2: crop test per GT point, octagonal edge windows; 3: Embree scenes of <= 8.4M triangles (tie hits)
 PUBLISHED_SCENES = ("Barn", "Church", "Courthouse", "Ignatius")
 NUM_SOURCES = 10
 
