@@ -69,12 +69,12 @@ def reference_network_inputs(images, intrinsics, poses):
     """The reference's input_adapter (one sample, no batch dimension): images H×W×3 (0..255, any
     dtype), K 3×3 in pixels of those images, poses 4×4 -> lists of 3×h×w float32 images, 3×3
     float32 relative intrinsics and 4×4 float32 poses."""
-    from eval.reference_inputs import resize_image, scale_intrinsics
+    from eval.reference_inputs import resize_images, scale_intrinsics
 
     orig = tuple(images[0].shape[:2])          # the reference sizes everything by the first view
     ht, wd = network_size(orig)
     if orig != (ht, wd):
-        images = [resize_image(im, (ht, wd)) for im in images]
+        images = resize_images(images, [(ht, wd)] * len(images))
         intrinsics = [scale_intrinsics(K, orig, (ht, wd)) for K in intrinsics]
     scale = np.array([[wd] * 3, [ht] * 3, [1.0] * 3], dtype=np.float32)
     ims = [np.ascontiguousarray(np.asarray(im, dtype=np.float32).transpose(2, 0, 1)) / 255.0 - 0.4

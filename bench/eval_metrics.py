@@ -148,15 +148,18 @@ def _input_preparation_per_call(pack, protocol: str, size, calls_per_sample: flo
     s = pack.sample(0)
     raw = [pack.view_pose[v] for v in pack.sample_view_indices(0)]
 
+    # the resized views are kept until the sample is done, as the harness keeps them
     def reference(exact_library=False):
         RI.keyview_relative_poses(raw, s["keyview_idx"])
-        for img, K in zip(s["images"], s["intrinsics"]):
-            RI.resize_image(img, size, exact_library=exact_library)
-            RI.scale_intrinsics(K, img.shape[:2], size)
+        if exact_library:
+            kept = [RI.resize_image(img, size, exact_library=True) for img in s["images"]]
+        else:
+            kept = RI.resize_images(s["images"], [size] * len(s["images"]))
+        kept += [RI.scale_intrinsics(K, img.shape[:2], size) for img, K in zip(s["images"], s["intrinsics"])]
+        return kept
 
     def corrected():
-        for img, K in zip(s["images"], s["intrinsics"]):
-            resize_view(img, K, size)
+        return [resize_view(img, K, size) for img, K in zip(s["images"], s["intrinsics"])]
 
     out = {}
     fns = {"reference": reference, "corrected": corrected,
@@ -233,8 +236,12 @@ def main() -> None:
     ref, cor = result["overhead"][1], result["overhead"][0]
     result["reference_minus_corrected_overhead_per_call_s"] = (ref["harness_overhead_per_call_s"]
                                                                - cor["harness_overhead_per_call_s"])
-    result["reference_input_preparation_share_of_corrected_overhead"] = (
-        ref["input_preparation_per_call_s"]["reference"] / cor["harness_overhead_per_call_s"])
+    ref_prep, cor_prep = ref["input_preparation_per_call_s"]["reference"], cor["input_preparation_per_call_s"]["corrected"]
+    result["reference_input_preparation_share_of_corrected_overhead"] = ref_prep / cor["harness_overhead_per_call_s"]
+    result["reference_input_preparation_share_of_reference_overhead"] = ref_prep / ref["harness_overhead_per_call_s"]
+    # what the reference preparation costs beyond the corrected one (both protocols resize)
+    result["reference_minus_corrected_input_preparation_share_of_corrected_overhead"] = (
+        (ref_prep - cor_prep) / cor["harness_overhead_per_call_s"])
     result["protocol_effects"] = bench_protocol_effects()
     result["load_average_at_end"] = os.getloadavg()
     print(json.dumps(result, indent=1))

@@ -16,6 +16,10 @@ Stable API (other packages import these; keep the signatures):
   edges, then float32), about 20× faster than skimage at 480×640 (bench/eval_metrics.py);
   tests/test_eval_reference.py checks the two bit-identical on many sizes and on the
   reference's own prepared images.
+- `resize_images(images, sizes) -> list of float32 images`: resize_image of each image to its
+  size, written into one float32 block per output size and spread over up to two threads
+  (numpy releases the GIL in the arithmetic); identical values to calling resize_image one by
+  one. The harness and the baseline wrapper use it for a sample's views.
 - `round_to_uint8(image) -> H×W×3 uint8`: the resized values rounded to the nearest integer (for
   models that declare `image_dtype = "uint8"`).
 - `scale_intrinsics(K, from_hw, to_hw) -> 3×3`: K multiplied row-wise by the float32 factors
@@ -38,23 +42,56 @@ reference's own prepared inputs).
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 FALLBACK_DEPTH_RANGE = (0.1, 100.0)
+_RESIZE_THREADS = min(2, os.cpu_count() or 1)
+_resize_pool: ThreadPoolExecutor | None = None
 
 
-def resize_image(image: np.ndarray, size: tuple[int, int], exact_library: bool = False) -> np.ndarray:
-    """H0×W0×3 (uint8 or float, 0..255) -> size[0]×size[1]×3 float32, resized like the reference."""
+def resize_images(images, sizes) -> list[np.ndarray]:
+    """[resize_image(im, size) for im, size in zip(images, sizes)], on up to two threads.
+
+    Views that share an output size are written into one block (n×H×W×3 float32) allocated at
+    once: numpy backs allocations of 4 MiB or more with huge pages, which saves the page faults
+    of eight separate 3.4 MiB images (about 40 % of the time of a 448×640 sample)."""
+    global _resize_pool
+    images, sizes = list(images), [(int(h), int(w)) for h, w in sizes]
+    outs: list = [None] * len(images)
+    for size in dict.fromkeys(sizes):
+        idx = [i for i, sz in enumerate(sizes) if sz == size]
+        block = np.empty((len(idx), *size, np.asarray(images[idx[0]]).shape[-1]), np.float32)
+        for j, i in enumerate(idx):
+            outs[i] = block[j]
+    jobs = [(im, sz, out) for im, sz, out in zip(images, sizes, outs)]
+    if len(images) < 2 or _RESIZE_THREADS < 2:
+        return [resize_image(*job) for job in jobs]
+    if _resize_pool is None:
+        _resize_pool = ThreadPoolExecutor(_RESIZE_THREADS, thread_name_prefix="resize")
+    return list(_resize_pool.map(lambda job: resize_image(*job), jobs))
+
+
+def resize_image(image: np.ndarray, size: tuple[int, int], out: np.ndarray | None = None,
+                 exact_library: bool = False) -> np.ndarray:
+    """H0×W0×3 (uint8 or float, 0..255) -> size[0]×size[1]×3 float32, resized like the reference
+    (written into `out`, an H×W×3 float32 array, when given)."""
     H, W = int(size[0]), int(size[1])
     img = np.asarray(image)
     if img.ndim != 3:
         raise ValueError(f"resize_image: expected an H×W×C image, got shape {img.shape}")
+    if out is not None and (out.shape != (H, W, img.shape[2]) or out.dtype != np.float32
+                            or not out.flags.c_contiguous):
+        raise ValueError(f"resize_image: out must be a C-contiguous {(H, W, img.shape[2])} float32 array, "
+                         f"got {out.shape} {out.dtype}")
     if img.shape[:2] == (H, W):
-        return img.astype(np.float32)
+        return _into(out, img)
     if exact_library:
         from skimage.transform import resize   # heavy import, only when asked
         chw = np.ascontiguousarray(img.transpose(2, 0, 1), dtype=np.float32)
-        return resize(chw, (chw.shape[0], H, W), order=1).transpose(1, 2, 0)
+        return _into(out, resize(chw, (chw.shape[0], H, W), order=1).transpose(1, 2, 0))
     # every step acts on 1-D lines or single pixels, so the H×W×C layout gives the same values
     # as the reference's (C, H, W). uint8 values are exact in float32 and float64, so an image
     # that needs no anti-aliasing is interpolated from the uint8 array directly.
@@ -62,11 +99,19 @@ def resize_image(image: np.ndarray, size: tuple[int, int], exact_library: bool =
         # the clip to the input's range is an identity here: each output is a convex combination
         # of input values (weights ≥ 0 summing to 1 within a few float64 ulps), so its float64
         # value lies within ~1e-15 relative of [min, max] and rounds into it in float32
-        return _zoom_linear(img, (H, W))
+        return _zoom_linear(img, (H, W), out)
     lo, hi = np.float32(img.min()), np.float32(img.max())
     img = _antialias(img.astype(np.float32), (H, W))
-    out = _zoom_linear(img, (H, W))
+    out = _zoom_linear(img, (H, W), out)
     return np.clip(out, lo, hi, out=out)
+
+
+def _into(out: np.ndarray | None, values: np.ndarray) -> np.ndarray:
+    """values as a new float32 array, or copied into out."""
+    if out is None:
+        return values.astype(np.float32)
+    out[...] = values
+    return out
 
 
 def _antialias_sigma(shape, size) -> np.ndarray:
@@ -123,7 +168,7 @@ def _linear_taps(n_in: int, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndar
     return _mirror(i0, n_in), _mirror(i0 + 1, n_in), w0, w1
 
 
-def _zoom_linear(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def _zoom_linear(img: np.ndarray, size: tuple[int, int], out: np.ndarray | None = None) -> np.ndarray:
     """scipy.ndimage.zoom(order=1, mode='mirror', grid_mode=True) of an H×W×C float32 image to
     size (channels kept), with scipy's arithmetic: t = Σ (v·wy)·wx in float64 over the neighbours
     (y0,x0), (y0,x1), (y1,x0), (y1,x1), cast to float32. An axis of unchanged length has
@@ -135,13 +180,19 @@ def _zoom_linear(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     if w != W:
         x0, x1, wx0, wx1 = _linear_taps(w, W)
         wx0, wx1 = wx0[None, :, None], wx1[None, :, None]
-    if h != H and w == W:
+    if out is None:
         out = np.empty((H, W, img.shape[2]), np.float32)
-        for a in range(0, H, 32):          # blocks of rows stay in the CPU cache
-            b = min(H, a + 32)
-            t = np.multiply(img[y0[a:b]], wy0[a:b], dtype=np.float64)
-            t += np.multiply(img[y1[a:b]], wy1[a:b], dtype=np.float64)
-            out[a:b] = t
+    if h != H and w == W:
+        # blocks of 16 rows stay in the CPU cache; the float64 sum is cast as it is stored
+        rows_in, rows_out = img.reshape(h, -1), out.reshape(H, -1)
+        t0, t1 = np.empty((2, 16, rows_in.shape[1]))
+        wy0, wy1 = wy0[:, :, 0], wy1[:, :, 0]
+        for a in range(0, H, 16):
+            b = min(H, a + 16)
+            n = b - a
+            np.multiply(rows_in[y0[a:b]], wy0[a:b], out=t0[:n])
+            np.multiply(rows_in[y1[a:b]], wy1[a:b], out=t1[:n])
+            np.add(t0[:n], t1[:n], out=rows_out[a:b], casting="unsafe")
         return out
     elif h == H:
         t = np.multiply(img[:, x0], wx0, dtype=np.float64)
@@ -154,7 +205,8 @@ def _zoom_linear(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
             term = np.multiply(rows[:, cols], wy, dtype=np.float64)
             term *= wx
             t += term
-    return t.astype(np.float32)
+    out[...] = t
+    return out
 
 
 def round_to_uint8(image: np.ndarray) -> np.ndarray:

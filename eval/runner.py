@@ -344,10 +344,12 @@ class TestSetRun:
                 else:
                     poses = s["poses"]
                 imgs, Ks = [], []
-                for img, K in zip(s["images"], s["intrinsics"]):
-                    size = img.shape[:2] if self.input_size == "native" else tuple(self.input_size)
+                sizes = [img.shape[:2] if self.input_size == "native" else tuple(self.input_size)
+                         for img in s["images"]]
+                resized = RI.resize_images(s["images"], sizes) if self.opt.reference else None
+                for i, (img, K, size) in enumerate(zip(s["images"], s["intrinsics"], sizes)):
                     if self.opt.reference:
-                        im2 = RI.resize_image(img, size)
+                        im2 = resized[i]
                         K2 = RI.scale_intrinsics(K, img.shape[:2], size)
                         if self.image_dtype == "uint8":
                             im2 = RI.round_to_uint8(im2)

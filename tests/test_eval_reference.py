@@ -92,6 +92,24 @@ def test_fast_resize_is_bit_identical_to_skimage(src, dst):
         assert np.array_equal(fast, RI.resize_image(image, dst, exact_library=True))
 
 
+def test_resize_images_equals_one_by_one_and_keeps_views_apart():
+    """The threaded batch (views of one block per output size) gives each image's own values, for
+    uint8 and float inputs, one-axis, two-axis, anti-aliased and same-size cases mixed in one call."""
+    rng = np.random.default_rng(7)
+    images = [rng.integers(0, 256, (480, 640, 3), dtype=np.uint8) for _ in range(3)]
+    images += [(rng.random((120, 200, 3)) * 255).astype(np.float32), rng.integers(0, 256, (64, 96, 3), dtype=np.uint8)]
+    sizes = [(448, 640), (448, 640), (256, 320), (64, 96), (64, 96)]
+    batch = RI.resize_images(images, sizes)
+    for im, size, got in zip(images, sizes, batch):
+        assert got.dtype == np.float32 and got.flags.c_contiguous
+        assert np.array_equal(got, RI.resize_image(im, size))
+        assert np.array_equal(got, RI.resize_image(im, size, exact_library=True))
+    batch[0][...] = -1                       # views of one block must not overlap
+    assert np.array_equal(batch[1], RI.resize_image(images[1], sizes[1]))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        RI.resize_image(images[0], (448, 640), out=np.empty((640, 448, 3), np.float32).transpose(1, 0, 2))
+
+
 @pytest.mark.skipif(not SHARED.is_dir(), reason="../shared/reference/eval is not available (developer data)")
 def test_fixture_copy_matches_shared():
     for name in ("toy_models.py", "inputs.npz", "expected.json"):
