@@ -2,6 +2,11 @@
 all-pairs correlation (same network, same random weights and inputs), on CPU, optionally with N
 busy processes competing for the cores (--contention N), both networks side by side in one run.
 
+A third run per config, "free", replaces the correlation by zero volumes of the real shapes (no
+time, no memory of its own): `bound_with_free_correlation` is the speed and memory ratio that no
+correlation can beat, since the rest of the network (encoders, fusion, decoder) is the same in
+both modes.
+
 Each (config, mode) runs in its own subprocess so that peak RSS (resource.getrusage ru_maxrss)
 belongs to that forward pass alone; `rss_before_mb` is the process's RSS after building the model
 and inputs, so `peak_mb - rss_before_mb` is what the forward pass added.
@@ -37,7 +42,17 @@ def _child(height: int, width: int, sources: int, mode: str, threads: int, repea
     if threads:
         torch.set_num_threads(threads)
     torch.manual_seed(0)
-    model = RobustMVDNet(corr_mode=mode).eval()
+    if mode == "free":
+        # the bound: the same network with a correlation that costs nothing (zero volumes, all
+        # masks 1, the shapes of the real ones): what no correlation can beat
+        import baseline.network as network
+
+        def free_correlation(feat_key, K_key, feat_sources, K_sources, poses, mode, chunk):
+            n, _, h, w = feat_key.shape
+            return ([feat_key.new_zeros((n, 256, h, w)) for _ in feat_sources],
+                    [feat_key.new_ones((n, 256, h, w)) for _ in feat_sources])
+        network.planesweep_correlation = free_correlation
+    model = RobustMVDNet(corr_mode="windowed" if mode == "free" else mode).eval()
     views = sources + 1
     images = [torch.rand(1, 3, height, width) - 0.4 for _ in range(views)]
     K = torch.tensor([[[0.9, 0.0, 0.5], [0.0, 0.9 * width / height, 0.5], [0.0, 0.0, 1.0]]])
@@ -61,6 +76,10 @@ def _child(height: int, width: int, sources: int, mode: str, threads: int, repea
             times.append(time.perf_counter() - t0)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     inv = out["invdepth"]
+    if mode == "free":
+        return {"mode": mode, "forward_s": min(times), "forward_s_all": times,
+                "peak_mb": round(peak, 1), "rss_before_mb": round(rss_before, 1),
+                "threads": torch.get_num_threads()}
     from baseline.correlation import WORKERS
     chosen = {str(k): round(v * 1e9, 2) for k, v in WORKERS.cost.items()}
     # the correlation step alone (after the peak was read), same geometry, random features
@@ -99,7 +118,7 @@ def run_config(spec: str, threads: int, repeats: int, timeout: float, contention
 
     h, w, s = (int(x) for x in spec.lower().split("x"))
     res = {"input_size": [h, w], "source_views": s, "contention_processes": contention}
-    for mode in ("windowed", "allpairs"):
+    for mode in ("windowed", "allpairs", "free"):
         cmd = [sys.executable, __file__, "--child", f"{h}x{w}x{s}", "--mode", mode,
                "--threads", str(threads), "--repeats", str(repeats)]
         busy = start_contention(contention)
@@ -125,6 +144,14 @@ def run_config(spec: str, threads: int, repeats: int, timeout: float, contention
                                         / max(1e-6, ref["peak_mb"] - ref["rss_before_mb"]), 3)
         res["same_output"] = math.isclose(ours["invdepth_checksum"], ref["invdepth_checksum"],
                                           rel_tol=1e-4, abs_tol=1e-3)
+    free = res.get("free", {})
+    if "forward_s" in free and "forward_s" in ref:
+        # what a correlation costing no time and no memory would reach against the reference
+        res["bound_with_free_correlation"] = {
+            "speedup": round(ref["forward_s"] / free["forward_s"], 2),
+            "peak_ratio": round(free["peak_mb"] / ref["peak_mb"], 3),
+            "added_peak_ratio": round((free["peak_mb"] - free["rss_before_mb"])
+                                      / max(1e-6, ref["peak_mb"] - ref["rss_before_mb"]), 3)}
     return res
 
 
