@@ -1,7 +1,7 @@
 """Run a function over consecutive chunks of a long array on a small thread pool.
 
 The per-point work of the GT builders (k-d tree queries, numpy gathers and arithmetic on
-chunks of ~1M points) releases the GIL, so two threads use two cores. Each call of
+chunks of 64k-1M points) releases the GIL, so two threads use two cores. Each call of
 fn(start, end) writes its own slice of preallocated outputs, so the results are the same,
 bit for bit, whatever the number of threads or the order in which chunks finish.
 """

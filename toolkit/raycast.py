@@ -129,11 +129,13 @@ class TriangleSoupScene:
         if triangles.ndim != 3 or triangles.shape[1:] != (3, 3) or len(triangles) == 0:
             raise ValueError(f"triangles must be a non-empty (N, 3, 3) array, got "
                              f"{triangles.shape}")
-        if len(triangles) * 3 >= 2 ** 31:
-            raise ValueError(f"{len(triangles)} triangles: more than int32 vertex ids allow")
+        if len(triangles) >= 2 ** 31:
+            raise ValueError(f"{len(triangles)} triangles: more than int32 triangle ids allow")
         self._o3d = o3d
         n = len(triangles)
-        parts = max(1, -(-n // max(1, int(part_triangles))))
+        # each part's vertex ids are uint32
+        part_triangles = min(max(1, int(part_triangles)), (2 ** 32 - 1) // 3)
+        parts = max(1, -(-n // part_triangles))
         self._parts = []                        # (first triangle id, Open3D scene)
         for i in range(parts):
             s, e = i * n // parts, (i + 1) * n // parts
